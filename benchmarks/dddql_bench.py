@@ -4,7 +4,8 @@ Prints, on one CPU thread (torch.set_num_threads(1)):
   - ms per batch-128 double-DQN update (online forward+backward, online and target forward
     on the next states, Adam step) for our network and for the paper's 37 M-parameter one;
   - ms per fleet decision (2 scouts + 2 cleaners: features + both teams' forward + masking)
-    for our policy at E = 1, and the paper network's four batch-1 forward passes;
+    of the shipped Scenario A policy at E = 1, with its parts, against the same policy on the
+    torch networks, and the paper network's four batch-1 forward passes;
   - training throughput of a short real run (env steps/s and updates/s).
 
     python benchmarks/dddql_bench.py [--map ../shared/anchor_maps/comb_port.csv] [--train-seconds 60]
@@ -21,11 +22,13 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from policies.dddql.checkpoint import FleetCheckpoint
+from policies.dddql.features import build_features
+from policies.dddql.inference import one_torch_thread
 from policies.dddql.network import DuelingQNet
-from policies.dddql.policy import DDDQLPolicy
+from policies.dddql.policy import DDDQLPolicy, team_q_values
 from policies.dddql.train import TrainConfig, Trainer
 from sim import CleanupEnv, WorldConfig, load_grid
+from sim.moves import pick_best
 
 DEFAULT_MAP = Path(__file__).resolve().parents[2] / "shared" / "anchor_maps" / "comb_port.csv"
 
@@ -71,22 +74,43 @@ def time_update(net: nn.Module, make_inputs, repeats: int) -> float:
     return statistics.median(times[1:])
 
 
-def time_decisions(grid, repeats: int) -> float:
-    """Median ms of one full fleet decision of our policy at E = 1."""
-    world = WorldConfig()
-    ckpt = FleetCheckpoint({"scout": DuelingQNet().eval(), "cleaner": DuelingQNet().eval()}, world, {})
-    policy = DDDQLPolicy(seed=0, checkpoint=ckpt)
-    env = CleanupEnv(grid, world, n_envs=1, with_rewards=False)
+def time_decisions(grid, repeats: int) -> dict[str, float]:
+    """Median ms of one full fleet decision of the shipped Scenario A policy at E = 1, with the
+    decision path (numpy copy of the networks) and, as the same-run baseline, with the torch
+    networks; and the decision path's parts (features, Q-values, masking)."""
+    policy = DDDQLPolicy(seed=0, checkpoint="scenario_A_greedy-guided")
+    baseline = DDDQLPolicy(seed=0, checkpoint="scenario_A_greedy-guided")
+    baseline.q_functions = {name: _torch_one_thread(net) for name, net in baseline.networks.items()}
+    env = CleanupEnv(grid, WorldConfig(), n_envs=1, with_rewards=False)
     env.reset([0])
-    times = []
-    for _ in range(repeats):
+    times: dict[str, list[float]] = {k: [] for k in ("decision", "torch", "features", "q", "masking")}
+    for i in range(repeats):
+        state = env.state
         t0 = time.perf_counter()
-        actions = policy.act(env.state)
-        times.append((time.perf_counter() - t0) * 1e3)
+        actions = policy.act(state)
+        t1 = time.perf_counter()
+        baseline.act(state)
+        t2 = time.perf_counter()
+        features = build_features(state, policy.episode_length, with_valid=False)
+        t3 = time.perf_counter()
+        q = team_q_values(policy.q_functions, features, state.fleet.team)
+        t4 = time.perf_counter()
+        state.decide(lambda agent, allowed, _t, q=q: pick_best(q[:, agent], allowed, policy.rng))
+        t5 = time.perf_counter()
+        for key, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
+            times[key].append(dt * 1e3)
         env.step(actions)
         if env.done[0]:
-            env.reset([len(times)])
-    return statistics.median(times)
+            env.reset([i])
+    return {key: statistics.median(values) for key, values in times.items()}
+
+
+def _torch_one_thread(net: nn.Module):
+    def q(views, scalars):
+        with one_torch_thread(), torch.inference_mode():
+            return net(torch.from_numpy(views), torch.from_numpy(scalars)).numpy()
+
+    return q
 
 
 def time_paper_decision(net: PaperNet, repeats: int) -> float:
@@ -137,11 +161,14 @@ def main() -> None:
     paper_ms = time_update(paper, paper_inputs, max(3, args.repeats // 10))
     print(f"batch-128 update: ours {ours_ms:.1f} ms, paper {paper_ms:.0f} ms "
           f"(ours is {paper_ms / ours_ms:.0f}x cheaper)")
-    decision = time_decisions(grid, args.repeats * 5)
+    decision = time_decisions(grid, args.repeats * 40)
     paper_decision = time_paper_decision(paper, args.repeats)
-    print(f"fleet decision (4 agents, E=1): ours {decision:.2f} ms median (features, 2 networks, "
-          f"masking), paper network forward only {paper_decision:.1f} ms "
-          f"({paper_decision / decision:.0f}x)")
+    print(f"fleet decision (4 agents, E=1, shipped Scenario A fleet): {decision['decision']:.3f} ms "
+          f"median (features {decision['features']:.3f}, Q-values {decision['q']:.3f}, masking "
+          f"{decision['masking']:.3f}; parts timed separately); with the torch networks instead "
+          f"of their numpy copy {decision['torch']:.3f} ms ({decision['torch'] / decision['decision']:.2f}x); "
+          f"paper network forward only {paper_decision:.1f} ms "
+          f"({paper_decision / decision['decision']:.0f}x)")
     steps, updates = training_throughput(grid, args.train_seconds)
     print(f"training ({args.train_seconds:.0f} s incl. greedy prefill, 32 envs): {steps:,.0f} env steps/s, "
           f"{updates:.1f} updates/s per team (averaged over the whole run)")

@@ -386,6 +386,13 @@ def _train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--buffer", type=int, default=defaults.buffer, help="replay size per team")
     parser.add_argument("--threads", type=int, default=defaults.threads, help="torch CPU threads")
     parser.add_argument("--eval-every", default="5m", help="validation interval (5m)")
+    parser.add_argument("--eval-episodes", type=int, default=defaults.eval_episodes,
+                        help=f"validation episodes per evaluation ({defaults.eval_episodes})")
+    parser.add_argument("--lr", type=float, default=defaults.lr, help=f"learning rate ({defaults.lr:g})")
+    parser.add_argument("--lr-end", type=float, default=None,
+                        help="learning rate at the end of the budget (default: --lr, constant)")
+    parser.add_argument("--lr-decay-start", type=float, default=defaults.lr_decay_start,
+                        help="fraction of the budget where the linear lr decay starts (0)")
     parser.add_argument("--no-replay-save", action="store_true",
                         help="do not write the replay with checkpoints (resume refills it)")
     add_world_arguments(parser)
@@ -404,7 +411,9 @@ def _run_train(args: argparse.Namespace) -> int:
             map=str(args.map), variant=args.variant, out=args.out,
             budget_seconds=parse_duration(args.budget), max_env_steps=args.max_env_steps,
             seed=args.seed, n_envs=args.envs, buffer=args.buffer, threads=args.threads,
-            eval_every_seconds=parse_duration(args.eval_every),
+            eval_every_seconds=parse_duration(args.eval_every), eval_episodes=args.eval_episodes,
+            lr=args.lr, lr_end=args.lr if args.lr_end is None else args.lr_end,
+            lr_decay_start=args.lr_decay_start,
             save_replay=not args.no_replay_save, world=changed,
         )
     except ValueError as exc:

@@ -229,3 +229,73 @@ def test_shipped_checkpoint_has_its_metadata_and_plays_on_any_grid(name):
         actions = policy.act(env.state)
         assert (env.step(actions).actions == actions).all(), "every chosen move was allowed"
     assert env.ptc.mean() > 0.0
+
+
+def test_numpy_inference_copy_computes_the_torch_network():
+    """The decision path's numpy copy of a network (rearranged weights, im2col convolutions)
+    gives torch's Q-values and argmax, at the small batch it serves and at a large one."""
+    from policies.dddql.inference import SMALL_BATCH, DecisionNet, NumpyQNet
+
+    torch.manual_seed(0)
+    net = DuelingQNet().eval()
+    with torch.no_grad():  # larger weights than the default init, so Q spreads out
+        for p in net.parameters():
+            p.mul_(3.0)
+    rng = np.random.default_rng(1)
+    for batch in (1, 2, SMALL_BATCH, 3 * SMALL_BATCH):
+        views = rng.integers(0, 256, (batch, 18, WINDOW, WINDOW), dtype=np.uint8)
+        scalars = rng.random((batch, 4), dtype=np.float32)
+        with torch.inference_mode():
+            expected = net(torch.from_numpy(views), torch.from_numpy(scalars)).numpy()
+        for q_function in (NumpyQNet(net), DecisionNet(net)):
+            got = q_function(views, scalars)
+            assert got.shape == (batch, 8) and got.dtype == np.float32
+            np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
+            assert (got.argmax(axis=1) == expected.argmax(axis=1)).all()
+
+
+def test_learning_rate_decays_linearly_after_its_start_and_reaches_the_end_value(tmp_path):
+    cfg = TrainConfig(map="room", out=str(tmp_path / "run"), budget_seconds=100.0, lr=1e-4,
+                      lr_end=1e-5, lr_decay_start=0.5, world=ROOM_WORLD, n_envs=2, buffer=1000)
+    trainer = Trainer(room_grid(), cfg, log=lambda _line: None)
+    rates = {}
+    for elapsed in (0.0, 50.0, 75.0, 100.0, 150.0):
+        trainer.progress.elapsed = elapsed
+        rates[elapsed] = trainer.learning_rate()
+    assert rates[0.0] == rates[50.0] == pytest.approx(1e-4)
+    assert rates[75.0] == pytest.approx(5.5e-5)
+    assert rates[100.0] == rates[150.0] == pytest.approx(1e-5)
+    with pytest.raises(ValueError, match="lr_decay_start"):
+        TrainConfig(map="room", lr_decay_start=1.0)
+
+
+def test_resume_with_another_validation_protocol_rescores_the_kept_best(tmp_path):
+    """A run resumed with more validation episodes scores its best.pt again under the new
+    protocol (no comparing 32-episode and 100-episode means), and its old log gains the new
+    columns instead of getting misaligned rows."""
+    import csv
+
+    from policies.dddql.train import LOG_COLUMNS
+
+    out = tmp_path / "run"
+    common = {"map": "room", "variant": "plain", "out": str(out), "n_envs": 8, "buffer": 5_000,
+              "learning_starts": 500, "eval_every_seconds": 1e9, "checkpoint_every_seconds": 1e9,
+              "save_replay": False, "world": ROOM_WORLD}
+    Trainer(room_grid(), TrainConfig(budget_seconds=6, eval_episodes=4, **common),
+            log=lambda _line: None).run()
+    with open(out / "log.csv", newline="") as fh:  # a log from before the lr column
+        rows = [r[:-1] for r in csv.reader(fh)]
+    with open(out / "log.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    lines = []
+    resumed = Trainer(room_grid(), TrainConfig(budget_seconds=12, eval_episodes=8, **common),
+                      log=lines.append)
+    result = resumed.run(resume=True)
+    rescored = [line for line in lines if "re-validated on 8 episodes" in line]
+    assert rescored, lines
+    rescored_ptc = float(rescored[0].rsplit(" ", 1)[1])
+    assert 0.0 <= rescored_ptc <= result["best_validation_ptc"] + 0.005  # kept, or beaten later
+    with open(out / "log.csv", newline="") as fh:
+        table = list(csv.reader(fh))
+    assert table[0] == LOG_COLUMNS and all(len(r) == len(LOG_COLUMNS) for r in table)
+    assert table[-1][LOG_COLUMNS.index("lr")] != ""

@@ -32,18 +32,18 @@ N_SCALARS = 4
 
 @dataclass
 class Features:
-    """views: (E, N, 18, 15, 15) uint8; scalars: (E, N, 4) float32; valid: (E, N, 8) bool."""
+    """views: (E, N, 18, 15, 15) uint8; scalars: (E, N, 4) float32; valid: (E, N, 8) bool
+    (None where the caller did not ask for it: a decision masks through the shared routine)."""
 
     views: np.ndarray
     scalars: np.ndarray
-    valid: np.ndarray
+    valid: np.ndarray | None
 
 
 # (S, W) window-cell box starts relative to the centre, and each scale's side, per scale
 _OFFSETS = np.stack([(np.arange(WINDOW) - WINDOW // 2) * s - s // 2 for s in SCALES])
 _SIDE = np.array(SCALES)[:, None]
 _AREA32 = np.array([s * s for s in SCALES], np.float32)[:, None, None, None]  # (S, 1, 1, 1)
-_AREA64 = _AREA32.astype(float)[:, 0]  # (S, 1, 1)
 
 
 def _box_bounds(centre: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -74,7 +74,7 @@ def _shared_views(state: FleetState, rows: np.ndarray, cols: np.ndarray) -> np.n
     total = flat.take(plane + r1 + c1) - flat.take(plane + r0 + c1)
     total -= flat.take(plane + r1 + c0)
     total += flat.take(plane + r0 + c0)
-    views = np.empty((n_envs, n_agents, len(SCALES), N_BASE_CHANNELS, WINDOW, WINDOW))
+    views = np.empty((n_envs, n_agents, len(SCALES), N_BASE_CHANNELS, WINDOW, WINDOW), np.float32)
     views[:, :, :, :4] = total * (scale_of[:, None, None, :, None, None] / _AREA32)
     return views
 
@@ -104,8 +104,8 @@ def _point_views(
     c0, c1 = _box_bounds(cols, w)
     in_row = (pr[:, :, None, :, None] >= r0[:, :, :, None, :]) & (pr[:, :, None, :, None] < r1[:, :, :, None, :])
     in_col = (pc[:, :, None, :, None] >= c0[:, :, :, None, :]) & (pc[:, :, None, :, None] < c1[:, :, :, None, :])
-    weighted = in_row * values[:, :, None, :, None]  # (E, N, S, P, W)
-    return np.matmul(weighted.swapaxes(-1, -2), in_col.astype(float)) / _AREA64
+    weighted = np.multiply(in_row, values[:, :, None, :, None], dtype=np.float32)  # (E, N, S, P, W)
+    return np.matmul(weighted.swapaxes(-1, -2), in_col.astype(np.float32)) / _AREA32[:, 0]
 
 
 @lru_cache(maxsize=8)
@@ -163,13 +163,24 @@ def valid_moves(state: FleetState) -> np.ndarray:
     return out
 
 
-def build_features(state: FleetState, episode_length: int) -> Features:
-    """All agents' egocentric features for every episode of a FleetState."""
+def _quantise(views: np.ndarray) -> np.ndarray:
+    """float32 averages in [0, 1] -> uint8 of round(255 * sqrt(value)), worked in place (the
+    decision's time goes as much to cache misses as to arithmetic)."""
+    np.clip(views, 0.0, 1.0, out=views)
+    np.sqrt(views, out=views)
+    views *= 255
+    np.rint(views, out=views)
+    return views.astype(np.uint8)
+
+
+def build_features(state: FleetState, episode_length: int, with_valid: bool = True) -> Features:
+    """All agents' egocentric features for every episode of a FleetState (``with_valid``: also
+    the moves allowed now, which training stores for its masked target argmax)."""
     rows, cols = np.divmod(state.positions, state.grid.shape[1])
     views = _shared_views(state, rows, cols)  # (E, N, S, 6, W, W), channels 4-5 unset
     views[:, :, :, 4] = _point_views(rows, cols, *_trail_points(state), state.grid.shape)
     views[:, :, :, 5] = _point_views(rows, cols, *_other_points(state), state.grid.shape)
     e, n = views.shape[:2]
-    views = views.reshape(e, n, N_CHANNELS, WINDOW, WINDOW)
-    quantised = np.rint(np.sqrt(np.clip(views, 0.0, 1.0)) * 255).astype(np.uint8)
-    return Features(quantised, scalar_features(state, episode_length), valid_moves(state))
+    quantised = _quantise(views.reshape(e, n, N_CHANNELS, WINDOW, WINDOW))
+    valid = valid_moves(state) if with_valid else None
+    return Features(quantised, scalar_features(state, episode_length), valid)

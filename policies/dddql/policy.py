@@ -1,14 +1,13 @@
 """The trained fleet as a Policy: each team's network scores moves, the shared masking picks.
 
 Q-values of every agent are computed in one batched forward pass per team (they depend on
-the observation only), then ``FleetState.decide`` walks the agents cleaners-first and takes
+the observation only; decisions run the networks' numpy copy, :mod:`.inference`), then ``FleetState.decide`` walks the agents cleaners-first and takes
 each agent's best allowed move, so a claimed node or a swap is never chosen.
 """
 
 from __future__ import annotations
 
-import contextlib
-import warnings
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -19,61 +18,56 @@ from sim.moves import pick_best
 from ..base import Policy
 from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint
 from .features import Features, build_features
-from .network import DuelingQNet
+from .inference import DecisionNet
 
 TEAM_ID = {"scout": SCOUT, "cleaner": CLEANER}
 
 
+# (views (B, 18, 15, 15) uint8, scalars (B, 4) float32) -> (B, 8) Q-values
+QFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
 def team_q_values(
-    networks: dict[str, torch.nn.Module], features: Features, team: np.ndarray
+    q_functions: dict[str, QFunction], features: Features, team: np.ndarray
 ) -> np.ndarray:
     """(E, N, 8) Q-values of every agent from its team's network."""
     n_envs, n_agents = features.views.shape[:2]
     q = np.zeros((n_envs, n_agents, 8), np.float32)
-    with torch.inference_mode():
-        for name in TEAMS:
-            agents = np.flatnonzero(team == TEAM_ID[name])
-            if len(agents) == 0 or name not in networks:
-                continue
-            views = torch.from_numpy(features.views[:, agents].reshape(-1, *features.views.shape[2:]))
-            scalars = torch.from_numpy(features.scalars[:, agents].reshape(-1, features.scalars.shape[2]))
-            q[:, agents] = networks[name](views, scalars).numpy().reshape(n_envs, len(agents), 8)
+    for name, agents in team_members(team):
+        if name not in q_functions:
+            continue
+        n = _count(agents)
+        views = features.views[:, agents].reshape(-1, *features.views.shape[2:])
+        scalars = features.scalars[:, agents].reshape(-1, features.scalars.shape[2])
+        q[:, agents] = q_functions[name](views, scalars).reshape(n_envs, n, 8)
     return q
 
 
-@contextlib.contextmanager
-def small_batch_inference():
-    """No autograd, no oneDNN and one thread: for a few agents at a time oneDNN's set-up costs
-    more than the convolutions themselves (0.36 -> 0.15 ms per forward measured on one
-    thread), and a second thread only waits: with another busy process on the machine a
-    decision took 50 ms on two threads against 1.3 ms on one."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # oneDNN's TF32 notice on the flag switch
-            with torch.inference_mode(), torch.backends.mkldnn.flags(enabled=False):
-                yield
-    finally:
-        torch.set_num_threads(threads)
+def torch_q(net: torch.nn.Module) -> QFunction:
+    """A torch network as a QFunction (no autograd), e.g. the online network in training."""
+
+    def q(views: np.ndarray, scalars: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return net(torch.from_numpy(views), torch.from_numpy(scalars)).numpy()
+
+    return q
 
 
-def frozen(net: DuelingQNet) -> torch.nn.Module:
-    """A traced, frozen copy of a network for decisions (about half the per-call cost of the
-    eager module for a few agents); the eager network if tracing is unavailable."""
-    from .features import N_CHANNELS, N_SCALARS, WINDOW
+def team_members(team: np.ndarray) -> list[tuple[str, slice | np.ndarray]]:
+    """Each team present in the fleet with its agents: a slice where they are contiguous (the
+    usual fleet order), so that selecting them copies nothing."""
+    members = []
+    for name in TEAMS:
+        agents = np.flatnonzero(team == TEAM_ID[name])
+        if len(agents) == 0:
+            continue
+        contiguous = agents[-1] - agents[0] + 1 == len(agents)
+        members.append((name, slice(int(agents[0]), int(agents[-1]) + 1) if contiguous else agents))
+    return members
 
-    example = (torch.zeros(1, N_CHANNELS, WINDOW, WINDOW, dtype=torch.uint8),
-               torch.zeros(1, N_SCALARS))
-    with warnings.catch_warnings():
-        # torch.jit is deprecated in favour of torch.compile, whose compile time (seconds, a
-        # C++ toolchain) does not pay off here; trace + freeze still works in torch < 2.14
-        warnings.simplefilter("ignore", DeprecationWarning)
-        try:
-            with small_batch_inference():
-                return torch.jit.freeze(torch.jit.trace(net.eval(), example))
-        except (RuntimeError, AttributeError):
-            return net.eval()
+
+def _count(agents: slice | np.ndarray) -> int:
+    return agents.stop - agents.start if isinstance(agents, slice) else len(agents)
 
 
 class DDDQLPolicy(Policy):
@@ -86,14 +80,15 @@ class DDDQLPolicy(Policy):
         super().__init__(seed)
         loaded = checkpoint if isinstance(checkpoint, FleetCheckpoint) else load_checkpoint(checkpoint)
         self.networks = loaded.networks
-        self._fast = {team: frozen(net) for team, net in self.networks.items()}
+        # team -> the QFunction decisions use (replaceable, e.g. by a benchmark's baseline)
+        self.q_functions: dict[str, QFunction] = {
+            team: DecisionNet(net) for team, net in self.networks.items()}
         self.episode_length = loaded.world.episode_length
         self.metadata = loaded.metadata
 
     def q_values(self, state: FleetState) -> np.ndarray:
-        features = build_features(state, self.episode_length)
-        with small_batch_inference():
-            return team_q_values(self._fast, features, state.fleet.team)
+        features = build_features(state, self.episode_length, with_valid=False)
+        return team_q_values(self.q_functions, features, state.fleet.team)
 
     def act(self, state: FleetState) -> np.ndarray:
         q = self.q_values(state)

@@ -32,15 +32,18 @@ from sim import CleanupEnv, FleetState, Grid, WorldConfig
 from sim.moves import pick_best, pick_random
 
 from ..greedy import GreedyPolicy
-from .checkpoint import TEAMS, FleetCheckpoint, save_checkpoint
+from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint, save_checkpoint
 from .features import Features, build_features
 from .network import DuelingQNet, masked_argmax
-from .policy import TEAM_ID, DDDQLPolicy, team_q_values
+from .policy import TEAM_ID, DDDQLPolicy, team_q_values, torch_q
 from .replay import PrioritizedReplay, features_rows
 
 VALIDATION_SEED0 = 5 * 10**16
 TRAIN_SEED_LIMIT = 10**16
 VARIANTS = ("plain", "greedy-guided")
+LOG_COLUMNS = ["elapsed_s", "env_steps", "episodes", "updates", "epsilon", "loss_scout",
+               "loss_cleaner", "recent_ptc", "validation_ptc", "env_steps_per_s", "updates_per_s",
+               "lr"]
 
 
 @dataclass
@@ -57,6 +60,8 @@ class TrainConfig:
     buffer: int = 300_000  # transitions per team
     batch: int = 128
     lr: float = 1e-4
+    lr_end: float = 1e-4  # learning rate at the end of the budget (equal to lr: constant)
+    lr_decay_start: float = 0.0  # fraction of the budget where lr starts its linear decay
     gamma: float = 0.99
     alpha: float = 0.2
     beta0: float = 0.4
@@ -80,6 +85,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got '{self.variant}'")
+        if not 0.0 <= self.lr_decay_start < 1.0:
+            raise ValueError(f"lr_decay_start must be in [0, 1), got {self.lr_decay_start}")
+        if self.eval_episodes < 1:
+            raise ValueError(f"eval_episodes must be at least 1, got {self.eval_episodes}")
 
 
 @dataclass
@@ -179,6 +188,13 @@ class Trainer:
         share = min(1.0, self.fraction_done() / cfg.eps_fraction)
         return cfg.eps_start + share * (cfg.eps_end - cfg.eps_start)
 
+    def learning_rate(self) -> float:
+        """lr until lr_decay_start, then linear to lr_end at the end of the budget."""
+        cfg = self.cfg
+        span = max(1e-9, 1.0 - cfg.lr_decay_start)
+        share = min(1.0, max(0.0, (self.fraction_done() - cfg.lr_decay_start) / span))
+        return cfg.lr + share * (cfg.lr_end - cfg.lr)
+
     def beta(self) -> float:
         return self.cfg.beta0 + self.fraction_done() * (1.0 - self.cfg.beta0)
 
@@ -196,7 +212,7 @@ class Trainer:
         n_envs, n_agents = state.positions.shape
         if self.prefilling() and self.cfg.variant == "greedy-guided":
             return self.greedy.act(state)
-        q = team_q_values({n: t.net for n, t in self.teams.items()}, features, state.fleet.team)
+        q = team_q_values({n: torch_q(t.net) for n, t in self.teams.items()}, features, state.fleet.team)
         explore = self.rng.random((n_envs, n_agents)) < epsilon
         guided = self.cfg.variant == "greedy-guided"
         use_greedy = explore & (self.rng.random((n_envs, n_agents)) < 0.5) if guided else None
@@ -252,6 +268,10 @@ class Trainer:
     def learn(self) -> None:
         if self.prefilling():
             return
+        lr = self.learning_rate()
+        for team in self.teams.values():
+            for group in team.optimizer.param_groups:
+                group["lr"] = lr
         for _ in range(self.cfg.updates_per_step):
             for team in self.teams.values():
                 team.update(self.cfg, self.beta())
@@ -319,7 +339,25 @@ class Trainer:
                 with np.load(replay) as data:
                     team.replay.load_state_dict(dict(data))
         self.log(f"resumed at {self.progress.env_steps} env steps, {self.progress.updates} updates")
+        if state["config"].get("eval_episodes") != self.cfg.eval_episodes:
+            self._revalidate_best()
         return True
+
+    def _revalidate_best(self) -> None:
+        """The validation protocol changed: score the kept best.pt again under the new one, so
+        that later checkpoints are compared with it like for like."""
+        best = self.out / "best.pt"
+        if not best.is_file():
+            self.progress.best_eval_ptc = -1.0
+            return
+        current = {n: copy.deepcopy(t.net.state_dict()) for n, t in self.teams.items()}
+        for name, net in load_checkpoint(best).networks.items():
+            self.teams[name].net.load_state_dict(net.state_dict())
+        self.progress.best_eval_ptc = self.evaluate()
+        for name, team in self.teams.items():
+            team.net.load_state_dict(current[name])
+        self.log(f"best.pt re-validated on {self.cfg.eval_episodes} episodes: "
+                 f"PTC {self.progress.best_eval_ptc:.2f}")
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self, resume: bool = False) -> dict:
@@ -331,6 +369,7 @@ class Trainer:
         self.greedy.reset(self.env.state)
         self._features = build_features(self.env.state, self.world.episode_length)
         self._last_state = self._store_states(self._features)
+        upgrade_log_header(self.out / "log.csv")
         with open(self.out / "log.csv", "a", newline="") as log_file:
             final = self._loop(log_file)
         plot_learning_curve(self.out / "log.csv", self.out / "learning_curve.png")
@@ -344,9 +383,7 @@ class Trainer:
         cfg, p = self.cfg, self.progress
         writer = csv.writer(log_file)
         if log_file.tell() == 0:
-            writer.writerow(["elapsed_s", "env_steps", "episodes", "updates", "epsilon",
-                             "loss_scout", "loss_cleaner", "recent_ptc", "validation_ptc",
-                             "env_steps_per_s", "updates_per_s"])
+            writer.writerow(LOG_COLUMNS)
         start = time.monotonic() - p.elapsed
         last_eval = last_ckpt = last_print = time.monotonic()
         rate_mark = (time.monotonic(), p.env_steps, p.updates)
@@ -371,7 +408,7 @@ class Trainer:
                        round(self.epsilon(), 4), self.teams["scout"].last_loss,
                        self.teams["cleaner"].last_loss, round(recent, 2),
                        "" if validation is None else round(validation, 2),
-                       round(steps_rate, 1), round(upd_rate, 2)]
+                       round(steps_rate, 1), round(upd_rate, 2), f"{self.learning_rate():.3g}"]
                 writer.writerow(row)
                 log_file.flush()
                 self.log(self._status_line(recent, validation, steps_rate, upd_rate))
@@ -406,6 +443,22 @@ class Trainer:
                 f"({steps_rate:.0f}/s) | updates {p.updates} ({upd_rate:.1f}/s) | {phase} | "
                 f"loss S {self.teams['scout'].last_loss:.4f} C {self.teams['cleaner'].last_loss:.4f}"
                 f" | recent PTC {recent:.1f}{val}")
+
+
+def upgrade_log_header(log_csv: Path) -> None:
+    """A log written before a column was added gets the current header (old rows padded with
+    blanks), so that a resumed run appends rows that line up with it."""
+    if not log_csv.is_file():
+        return
+    with open(log_csv, newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows or rows[0] == LOG_COLUMNS:
+        return
+    if rows[0] != LOG_COLUMNS[: len(rows[0])]:
+        raise ValueError(f"{log_csv}: unexpected columns {rows[0]}, expected {LOG_COLUMNS}")
+    pad = [""] * (len(LOG_COLUMNS) - len(rows[0]))
+    with open(log_csv, "w", newline="") as fh:
+        csv.writer(fh).writerows([LOG_COLUMNS] + [r + pad for r in rows[1:]])
 
 
 def plot_learning_curve(log_csv: Path, png: Path) -> None:
