@@ -391,6 +391,8 @@ def _train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, default=defaults.lr, help=f"learning rate ({defaults.lr:g})")
     parser.add_argument("--lr-end", type=float, default=None,
                         help="learning rate at the end of the budget (default: --lr, constant)")
+    parser.add_argument("--n-step", type=int, default=defaults.n_step,
+                        help=f"steps summed per stored return ({defaults.n_step})")
     parser.add_argument("--lr-decay-start", type=float, default=defaults.lr_decay_start,
                         help="fraction of the budget where the linear lr decay starts (0)")
     parser.add_argument("--no-replay-save", action="store_true",
@@ -413,7 +415,7 @@ def _run_train(args: argparse.Namespace) -> int:
             seed=args.seed, n_envs=args.envs, buffer=args.buffer, threads=args.threads,
             eval_every_seconds=parse_duration(args.eval_every), eval_episodes=args.eval_episodes,
             lr=args.lr, lr_end=args.lr if args.lr_end is None else args.lr_end,
-            lr_decay_start=args.lr_decay_start,
+            lr_decay_start=args.lr_decay_start, n_step=args.n_step,
             save_replay=not args.no_replay_save, world=changed,
         )
     except ValueError as exc:

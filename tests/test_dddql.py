@@ -80,6 +80,18 @@ def test_double_dqn_target_on_a_hand_made_batch():
     assert y.tolist() == [1 + 0.5 * 20, 2.0, 3 + 0.5 * 60]
 
 
+def test_n_step_returns_stop_at_the_episode_end():
+    from policies.dddql.train import n_step_returns
+
+    rewards = np.array([[[1.0], [1.0]], [[2.0], [2.0]], [[4.0], [4.0]]])  # (n=3, E=2, A=1)
+    done = np.array([[False, False], [False, True], [False, False]])  # env 1 ends at step 1
+    returns, ended = n_step_returns(rewards, done, gamma=0.5)
+    assert returns[:, 0].tolist() == [1 + 0.5 * 2 + 0.25 * 4, 1 + 0.5 * 2]
+    assert ended.tolist() == [False, True]
+    one_step, one_ended = n_step_returns(rewards[:1], done[:1], gamma=0.5)
+    assert one_step[:, 0].tolist() == [1.0, 1.0] and not one_ended.any()
+
+
 def test_masked_argmax_never_picks_an_invalid_move():
     q = torch.tensor([[9.0, 1.0, 2.0], [0.0, 0.0, 3.0]])
     valid = torch.tensor([[False, True, True], [True, True, False]])

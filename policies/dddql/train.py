@@ -63,6 +63,7 @@ class TrainConfig:
     lr_end: float = 1e-4  # learning rate at the end of the budget (equal to lr: constant)
     lr_decay_start: float = 0.0  # fraction of the budget where lr starts its linear decay
     gamma: float = 0.99
+    n_step: int = 1  # steps summed in each stored return (targets bootstrap with gamma**n_step)
     alpha: float = 0.2
     beta0: float = 0.4
     eps_start: float = 1.0
@@ -87,6 +88,8 @@ class TrainConfig:
             raise ValueError(f"variant must be one of {VARIANTS}, got '{self.variant}'")
         if not 0.0 <= self.lr_decay_start < 1.0:
             raise ValueError(f"lr_decay_start must be in [0, 1), got {self.lr_decay_start}")
+        if self.n_step < 1:
+            raise ValueError(f"n_step must be at least 1, got {self.n_step}")
         if self.eval_episodes < 1:
             raise ValueError(f"eval_episodes must be at least 1, got {self.eval_episodes}")
 
@@ -126,7 +129,7 @@ class Team:
             target = double_dqn_target(
                 torch.from_numpy(b["reward"]) * cfg.reward_scale, torch.from_numpy(b["done"]),
                 self.net(next_views, next_scalars), self.target(next_views, next_scalars),
-                torch.from_numpy(b["next_valid"]), cfg.gamma,
+                torch.from_numpy(b["next_valid"]), cfg.gamma**cfg.n_step,
             )
         td = target - q
         loss = (torch.from_numpy(b["weight"]) * F.smooth_l1_loss(q, target, reduction="none")).mean()
@@ -139,6 +142,25 @@ class Team:
 
     def sync_target(self) -> None:
         self.target.load_state_dict(self.net.state_dict())
+
+
+def n_step_returns(
+    rewards: np.ndarray, done: np.ndarray, gamma: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fold n consecutive steps into one return per agent.
+
+    Args:
+        rewards: (n, E, A) rewards of steps t .. t+n-1; done: (n, E) episode ends at those steps.
+    Returns:
+        (E, A) sum of gamma**k * r_{t+k} up to and including the first episode end, and (E,)
+        whether the episode ended within the n steps (then nothing is bootstrapped).
+    """
+    total = np.zeros(rewards.shape[1:], np.float64)
+    running = np.ones(done.shape[1], bool)  # no episode end before step k
+    for k in range(len(rewards)):
+        total += np.where(running, gamma**k, 0.0)[:, None] * rewards[k]
+        running &= ~done[k]
+    return total.astype(np.float32), ~running
 
 
 def double_dqn_target(
@@ -157,6 +179,7 @@ class Trainer:
         torch.set_num_threads(cfg.threads)
         self.grid, self.cfg, self.log = grid, cfg, log
         self.world = WorldConfig.preset("paper", **cfg.world)
+        torch.manual_seed(cfg.seed)  # the networks' initial weights: --seed reproduces a run
         self.env = CleanupEnv(grid, self.world, n_envs=cfg.n_envs, with_rewards=True)
         self.teams = {name: Team(name, cfg) for name in TEAMS}
         self.team_agents = {n: np.flatnonzero(self.env.fleet.team == TEAM_ID[n]) for n in TEAMS}
@@ -166,6 +189,8 @@ class Trainer:
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
         self._last_state: dict[str, np.ndarray] = {}
+        # the last n_step steps (states, actions, rewards, done) not yet stored as transitions
+        self._pending: list[tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]] = []
         self._episode_start = time.monotonic()
 
     # -- seeds ---------------------------------------------------------------------------
@@ -237,13 +262,22 @@ class Trainer:
         return ids
 
     def _store_transitions(self, actions, rewards, done, next_ids) -> None:
+        """Queue this step; once n steps are queued, store the oldest one's n-step transitions
+        (their next state is this step's: the first step's state n steps on)."""
+        self._pending.append((self._last_state, actions.copy(), rewards.copy(), done.copy()))
+        if len(self._pending) < self.cfg.n_step:
+            return
+        states, actions, _, _ = self._pending[0]
+        returns, ended = n_step_returns(np.stack([r for *_, r, _ in self._pending]),
+                                        np.stack([d for *_, d in self._pending]), self.cfg.gamma)
+        self._pending.pop(0)
         for name, team in self.teams.items():
             agents = self.team_agents[name]
             a = actions[:, agents]
             moved = a >= 0  # an agent with no allowed move stayed: not a choice to learn from
             team.replay.add(
-                self._last_state[name][moved], a[moved], rewards[:, agents][moved],
-                np.repeat(done[:, None], len(agents), 1)[moved], next_ids[name][moved],
+                states[name][moved], a[moved], returns[:, agents][moved],
+                np.repeat(ended[:, None], len(agents), 1)[moved], next_ids[name][moved],
             )
 
     def env_step(self) -> None:
