@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from policies.dddql.features import build_features
-from policies.dddql.inference import one_torch_thread
+from policies.dddql.inference import torch_q
 from policies.dddql.network import DuelingQNet
 from policies.dddql.policy import DDDQLPolicy, team_q_values
 from policies.dddql.train import TrainConfig, Trainer
@@ -80,7 +80,7 @@ def time_decisions(grid, repeats: int) -> dict[str, float]:
     networks; and the decision path's parts (features, Q-values, masking)."""
     policy = DDDQLPolicy(seed=0, checkpoint="scenario_A_greedy-guided")
     baseline = DDDQLPolicy(seed=0, checkpoint="scenario_A_greedy-guided")
-    baseline.q_functions = {name: _torch_one_thread(net) for name, net in baseline.networks.items()}
+    baseline.q_functions = {name: torch_q(net, one_thread=True) for name, net in baseline.networks.items()}
     env = CleanupEnv(grid, WorldConfig(), n_envs=1, with_rewards=False)
     env.reset([0])
     times: dict[str, list[float]] = {k: [] for k in ("decision", "torch", "features", "q", "masking")}
@@ -103,14 +103,6 @@ def time_decisions(grid, repeats: int) -> dict[str, float]:
         if env.done[0]:
             env.reset([i])
     return {key: statistics.median(values) for key, values in times.items()}
-
-
-def _torch_one_thread(net: nn.Module):
-    def q(views, scalars):
-        with one_torch_thread(), torch.inference_mode():
-            return net(torch.from_numpy(views), torch.from_numpy(scalars)).numpy()
-
-    return q
 
 
 def time_paper_decision(net: PaperNet, repeats: int) -> float:

@@ -15,7 +15,7 @@ thread: there numpy's multi-threaded BLAS, next to another busy process, was 6x 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from functools import lru_cache
 
 import numpy as np
@@ -26,6 +26,13 @@ from .network import DuelingQNet
 
 KERNEL, STRIDE, PAD = 3, 2, 1
 SMALL_BATCH = 32  # rows (agents x episodes) up to which a decision runs the numpy copy
+
+# (views (B, 18, 15, 15) uint8, scalars (B, 4) float32) -> (B, 8) Q-values
+QFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def _numpy(tensor: torch.Tensor) -> np.ndarray:
+    return tensor.detach().cpu().numpy().astype(np.float32)
 
 
 def _out_side(side: int) -> int:
@@ -53,25 +60,24 @@ class NumpyQNet:
 
     def __init__(self, net: DuelingQNet):
         conv1, conv2, mix = net.trunk[0], net.trunk[2], net.mix[0]
-        as_np = lambda t: t.detach().cpu().numpy().astype(np.float32)
         channels = conv1.out_channels
         self.channels = channels
         # conv1 reads uint8 / 255: the scale goes into its weights
-        self.w1 = (as_np(conv1.weight).reshape(channels, -1) / np.float32(255.0)).T.copy()
-        self.b1 = as_np(conv1.bias)
+        self.w1 = (_numpy(conv1.weight).reshape(channels, -1) / np.float32(255.0)).T.copy()
+        self.b1 = _numpy(conv1.bias)
         # conv2 reads conv1's output channels-last: taps ordered (kh, kw, c)
-        self.w2 = as_np(conv2.weight).transpose(0, 2, 3, 1).reshape(channels, -1).T.copy()
-        self.b2 = as_np(conv2.bias)
+        self.w2 = _numpy(conv2.weight).transpose(0, 2, 3, 1).reshape(channels, -1).T.copy()
+        self.b2 = _numpy(conv2.bias)
         # torch flattens conv2's output channel-major (c, y, x); ours is (y, x, c)
         side2 = _out_side(_out_side(WINDOW))
-        mix_w = as_np(mix.weight)  # (hidden, C * side2^2 + scalars)
+        mix_w = _numpy(mix.weight)  # (hidden, C * side2^2 + scalars)
         n_conv = channels * side2 * side2
         conv_part = mix_w[:, :n_conv].reshape(-1, channels, side2, side2).transpose(0, 2, 3, 1)
         self.w_mix_conv = conv_part.reshape(mix_w.shape[0], -1).T.copy()
         self.w_mix_scalars = mix_w[:, n_conv:].T.copy()
-        self.b_mix = as_np(mix.bias)
-        self.w_head = np.concatenate([as_np(net.value.weight), as_np(net.advantage.weight)]).T.copy()
-        self.b_head = np.concatenate([as_np(net.value.bias), as_np(net.advantage.bias)])
+        self.b_mix = _numpy(mix.bias)
+        self.w_head = np.concatenate([_numpy(net.value.weight), _numpy(net.advantage.weight)]).T.copy()
+        self.b_head = np.concatenate([_numpy(net.value.bias), _numpy(net.advantage.bias)])
         self.index1 = _patch_index(WINDOW, N_CHANNELS, channels_last=False)
         self.index2 = _patch_index(_out_side(WINDOW), channels, channels_last=True)
 
@@ -114,15 +120,23 @@ class DecisionNet:
     thread for large batches. Both compute the same float32 function up to summation order."""
 
     def __init__(self, net: DuelingQNet):
-        self.net = net.eval()
         self.small = NumpyQNet(net)
+        self.large = torch_q(net.eval(), one_thread=True)
 
     def __call__(self, views: np.ndarray, scalars: np.ndarray) -> np.ndarray:
         """(B, 18, 15, 15) uint8 views and (B, 4) scalars -> (B, 8) Q-values."""
-        if len(views) <= SMALL_BATCH:
-            return self.small(views, scalars)
-        with one_torch_thread(), torch.inference_mode():
-            return self.net(torch.from_numpy(views), torch.from_numpy(scalars)).numpy()
+        return (self.small if len(views) <= SMALL_BATCH else self.large)(views, scalars)
+
+
+def torch_q(net: torch.nn.Module, one_thread: bool = False) -> QFunction:
+    """A torch network as a QFunction (no autograd), e.g. the online network in training;
+    ``one_thread``: run it on one torch thread, as decisions do."""
+
+    def q(views: np.ndarray, scalars: np.ndarray) -> np.ndarray:
+        with one_torch_thread() if one_thread else contextlib.nullcontext(), torch.inference_mode():
+            return net(torch.from_numpy(views), torch.from_numpy(scalars)).numpy()
+
+    return q
 
 
 @contextlib.contextmanager

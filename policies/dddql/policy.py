@@ -1,16 +1,14 @@
 """The trained fleet as a Policy: each team's network scores moves, the shared masking picks.
 
 Q-values of every agent are computed in one batched forward pass per team (they depend on
-the observation only; decisions run the networks' numpy copy, :mod:`.inference`), then ``FleetState.decide`` walks the agents cleaners-first and takes
-each agent's best allowed move, so a claimed node or a swap is never chosen.
+the observation only; decisions run the networks' numpy copy, :mod:`.inference`), then
+``FleetState.decide`` walks the agents cleaners-first and takes each agent's best allowed
+move, so a claimed node or a swap is never chosen.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
-import torch
 
 from sim import CLEANER, SCOUT, FleetState
 from sim.moves import pick_best
@@ -18,13 +16,9 @@ from sim.moves import pick_best
 from ..base import Policy
 from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint
 from .features import Features, build_features
-from .inference import DecisionNet
+from .inference import DecisionNet, QFunction
 
 TEAM_ID = {"scout": SCOUT, "cleaner": CLEANER}
-
-
-# (views (B, 18, 15, 15) uint8, scalars (B, 4) float32) -> (B, 8) Q-values
-QFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def team_q_values(
@@ -36,20 +30,9 @@ def team_q_values(
     for name, agents in team_members(team):
         if name not in q_functions:
             continue
-        n = _count(agents)
         views = features.views[:, agents].reshape(-1, *features.views.shape[2:])
         scalars = features.scalars[:, agents].reshape(-1, features.scalars.shape[2])
-        q[:, agents] = q_functions[name](views, scalars).reshape(n_envs, n, 8)
-    return q
-
-
-def torch_q(net: torch.nn.Module) -> QFunction:
-    """A torch network as a QFunction (no autograd), e.g. the online network in training."""
-
-    def q(views: np.ndarray, scalars: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            return net(torch.from_numpy(views), torch.from_numpy(scalars)).numpy()
-
+        q[:, agents] = q_functions[name](views, scalars).reshape(n_envs, -1, 8)
     return q
 
 
@@ -64,10 +47,6 @@ def team_members(team: np.ndarray) -> list[tuple[str, slice | np.ndarray]]:
         contiguous = agents[-1] - agents[0] + 1 == len(agents)
         members.append((name, slice(int(agents[0]), int(agents[-1]) + 1) if contiguous else agents))
     return members
-
-
-def _count(agents: slice | np.ndarray) -> int:
-    return agents.stop - agents.start if isinstance(agents, slice) else len(agents)
 
 
 class DDDQLPolicy(Policy):

@@ -34,8 +34,9 @@ from sim.moves import pick_best, pick_random
 from ..greedy import GreedyPolicy
 from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint, save_checkpoint
 from .features import Features, build_features
+from .inference import torch_q
 from .network import DuelingQNet, masked_argmax
-from .policy import TEAM_ID, DDDQLPolicy, team_q_values, torch_q
+from .policy import TEAM_ID, DDDQLPolicy, team_q_values
 from .replay import PrioritizedReplay, features_rows
 
 VALIDATION_SEED0 = 5 * 10**16
@@ -267,10 +268,9 @@ class Trainer:
         self._pending.append((self._last_state, actions.copy(), rewards.copy(), done.copy()))
         if len(self._pending) < self.cfg.n_step:
             return
-        states, actions, _, _ = self._pending[0]
-        returns, ended = n_step_returns(np.stack([r for *_, r, _ in self._pending]),
-                                        np.stack([d for *_, d in self._pending]), self.cfg.gamma)
-        self._pending.pop(0)
+        _, _, step_rewards, step_done = zip(*self._pending, strict=True)
+        returns, ended = n_step_returns(np.stack(step_rewards), np.stack(step_done), self.cfg.gamma)
+        states, actions, _, _ = self._pending.pop(0)
         for name, team in self.teams.items():
             agents = self.team_agents[name]
             a = actions[:, agents]
@@ -315,10 +315,11 @@ class Trainer:
                     team.sync_target()
 
     # -- evaluation, logging, checkpoints --------------------------------------------------
-    def evaluate(self) -> float:
-        """Mean PTC at the end of held-out validation episodes (never evaluation seeds)."""
+    def evaluate(self, networks: dict[str, DuelingQNet] | None = None) -> float:
+        """Mean PTC at the end of held-out validation episodes (never evaluation seeds) of the
+        given networks (default: the teams' online networks now)."""
         cfg = self.cfg
-        nets = {n: copy.deepcopy(t.net).eval() for n, t in self.teams.items()}
+        nets = networks or {n: copy.deepcopy(t.net).eval() for n, t in self.teams.items()}
         policy = DDDQLPolicy(seed=0, checkpoint=FleetCheckpoint(nets, self.world, {}))
         env = CleanupEnv(self.grid, self.world, n_envs=cfg.eval_episodes, with_rewards=False)
         env.reset(VALIDATION_SEED0 + np.arange(cfg.eval_episodes))
@@ -384,12 +385,7 @@ class Trainer:
         if not best.is_file():
             self.progress.best_eval_ptc = -1.0
             return
-        current = {n: copy.deepcopy(t.net.state_dict()) for n, t in self.teams.items()}
-        for name, net in load_checkpoint(best).networks.items():
-            self.teams[name].net.load_state_dict(net.state_dict())
-        self.progress.best_eval_ptc = self.evaluate()
-        for name, team in self.teams.items():
-            team.net.load_state_dict(current[name])
+        self.progress.best_eval_ptc = self.evaluate(load_checkpoint(best).networks)
         self.log(f"best.pt re-validated on {self.cfg.eval_episodes} episodes: "
                  f"PTC {self.progress.best_eval_ptc:.2f}")
 
