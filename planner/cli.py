@@ -372,6 +372,7 @@ def parse_duration(text: str) -> float:
 
 
 def _train_arguments(parser: argparse.ArgumentParser) -> None:
+    from policies.dddql.features import SCALAR_SETS
     from policies.dddql.train import VARIANTS, TrainConfig
 
     defaults = TrainConfig(map="")
@@ -395,6 +396,8 @@ def _train_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"steps summed per stored return ({defaults.n_step})")
     parser.add_argument("--lr-decay-start", type=float, default=defaults.lr_decay_start,
                         help="fraction of the budget where the linear lr decay starts (0)")
+    parser.add_argument("--scalar-set", choices=sorted(SCALAR_SETS), default=defaults.scalar_set,
+                        help="network scalars: base (4) or move-hints (+ d(p) now and per move)")
     parser.add_argument("--no-replay-save", action="store_true",
                         help="do not write the replay with checkpoints (resume refills it)")
     add_world_arguments(parser)
@@ -415,7 +418,7 @@ def _run_train(args: argparse.Namespace) -> int:
             seed=args.seed, n_envs=args.envs, buffer=args.buffer, threads=args.threads,
             eval_every_seconds=parse_duration(args.eval_every), eval_episodes=args.eval_episodes,
             lr=args.lr, lr_end=args.lr if args.lr_end is None else args.lr_end,
-            lr_decay_start=args.lr_decay_start, n_step=args.n_step,
+            lr_decay_start=args.lr_decay_start, n_step=args.n_step, scalar_set=args.scalar_set,
             save_replay=not args.no_replay_save, world=changed,
         )
     except ValueError as exc:

@@ -16,7 +16,7 @@ import numpy as np
 
 from .config import Fleet
 from .grid import Grid
-from .nearest import nearest_flagged
+from .nearest import flagged_distance, nearest_flagged
 
 
 @dataclass
@@ -84,6 +84,10 @@ class SharedBelief:
     def known_trash_distance(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """d(p): distance from (E, Q) flat cells to the nearest cell with Y_hat > 0, and that cell."""
         return nearest_flagged(self.model[:, :-1] > 0, cells, self.grid.shape[1])
+
+    def known_trash_distance_only(self, cells: np.ndarray) -> np.ndarray:
+        """d(p) of :meth:`known_trash_distance` without the nearest cell (cheaper)."""
+        return flagged_distance(self.model[:, :-1] > 0, cells, self.grid.shape[1])
 
     def discs(self, agent_cells: np.ndarray) -> np.ndarray:
         """(E, N) flat agent cells -> (E, N, D) flat disc cells, sentinel padded."""

@@ -23,6 +23,24 @@ def flagged_cells(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out, counts
 
 
+def _squared_distances(
+    flags: np.ndarray, query: np.ndarray, width: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(E, Q, L) squared distances from the query cells to the flagged ones (int64 max where
+    a padding slot), with the (E, L) flagged cells and (E,) counts."""
+    if flags.shape[0] == 1:  # one episode (a field decision): skip the padding bookkeeping
+        cells = np.flatnonzero(flags[0])[None]
+        counts = np.array([cells.shape[1]])
+    else:
+        cells, counts = flagged_cells(flags)
+    qr, qc = np.divmod(query, width)
+    fr, fc = np.divmod(cells, width)
+    d2 = (qr[:, :, None] - fr[:, None, :]) ** 2 + (qc[:, :, None] - fc[:, None, :]) ** 2
+    if flags.shape[0] > 1:
+        d2 = np.where(cells[:, None, :] >= 0, d2, np.iinfo(np.int64).max)
+    return d2, cells, counts
+
+
 def nearest_flagged(
     flags: np.ndarray, query: np.ndarray, width: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -37,14 +55,10 @@ def nearest_flagged(
         (E, Q) float distance (0 where the episode flags nothing) and (E, Q) nearest flat cell
         (-1 where nothing is flagged).
     """
-    cells, counts = flagged_cells(flags)
     n_envs, n_query = query.shape
+    d2, cells, counts = _squared_distances(flags, query, width)
     if cells.shape[1] == 0:
         return np.zeros((n_envs, n_query)), np.full((n_envs, n_query), -1, np.int64)
-    qr, qc = np.divmod(query, width)
-    fr, fc = np.divmod(cells, width)
-    d2 = (qr[:, :, None] - fr[:, None, :]) ** 2 + (qc[:, :, None] - fc[:, None, :]) ** 2
-    d2 = np.where(cells[:, None, :] >= 0, d2, np.iinfo(np.int64).max)
     best = d2.argmin(axis=2)
     nearest = cells[np.arange(n_envs)[:, None], best]
     dist = np.sqrt(np.take_along_axis(d2, best[..., None], axis=2)[..., 0].astype(float))
@@ -52,3 +66,14 @@ def nearest_flagged(
     dist[none] = 0.0
     nearest[none] = -1
     return dist, nearest
+
+
+def flagged_distance(flags: np.ndarray, query: np.ndarray, width: int) -> np.ndarray:
+    """The distances of :func:`nearest_flagged` alone, at a fraction of its cost."""
+    n_envs, n_query = query.shape
+    d2, cells, counts = _squared_distances(flags, query, width)
+    if cells.shape[1] == 0:
+        return np.zeros((n_envs, n_query))
+    dist = np.sqrt(d2.min(axis=2).astype(float))
+    dist[counts == 0] = 0.0
+    return dist

@@ -8,7 +8,7 @@ import torch
 from scipy.stats import chisquare
 
 from policies.dddql.checkpoint import FleetCheckpoint, load_checkpoint, save_checkpoint
-from policies.dddql.features import WINDOW, build_features
+from policies.dddql.features import SCALAR_SETS, WINDOW, build_features
 from policies.dddql.network import DuelingQNet, masked_argmax
 from policies.dddql.policy import DDDQLPolicy
 from policies.dddql.replay import PrioritizedReplay, SumTree
@@ -135,9 +135,47 @@ def test_features_work_on_any_grid_size():
     assert q.shape == (3, 8)
 
 
-def random_checkpoint(world: WorldConfig, seed: int = 0) -> FleetCheckpoint:
+def random_checkpoint(world: WorldConfig, seed: int = 0, scalar_set: str = "base") -> FleetCheckpoint:
     torch.manual_seed(seed)
-    return FleetCheckpoint({"scout": DuelingQNet(), "cleaner": DuelingQNet()}, world, {"note": "untrained"})
+    nets = {"scout": DuelingQNet(scalar_set=scalar_set), "cleaner": DuelingQNet(scalar_set=scalar_set)}
+    return FleetCheckpoint(nets, world, {"note": "untrained"})
+
+
+def test_move_hints_give_the_distance_to_known_trash_now_and_its_change_per_move(scenario_b):
+    """The move-hints scalars, checked against a direct computation of d(p) = land-blind
+    distance to the nearest cell whose model count is > 0."""
+    env = CleanupEnv(scenario_b, n_envs=3)
+    env.reset([21, 22, 23])
+    rng = np.random.default_rng(2)
+    _, w = scenario_b.shape
+    checked = 0
+    for step in range(30):
+        env.step(env.state.decide(lambda _a, allowed, _t: pick_random(allowed, rng)))
+        features = build_features(env.state, 150, scalar_set="move-hints")
+        assert features.scalars.shape == (3, 4, SCALAR_SETS["move-hints"])
+        base = build_features(env.state, 150).scalars
+        np.testing.assert_array_equal(features.scalars[..., :4], base)
+        for e in range(3):
+            known = np.flatnonzero(env.state.belief.model[e, :-1] > 0)
+
+            def d(cell: int, known: np.ndarray = known) -> float:
+                if known.size == 0:
+                    return 0.0
+                kr, kc = np.divmod(known, w)
+                r, c = divmod(int(cell), w)
+                return float(np.sqrt(((kr - r) ** 2 + (kc - c) ** 2).min()))
+
+            for agent in range(4):
+                here = env.positions[e, agent]
+                hints = features.scalars[e, agent, 4:]
+                assert hints[0] == pytest.approx(min(d(here) / 50.0, 1.0), abs=1e-6)
+                for move, target in enumerate(env.state.moves.targets(agent, env.positions[e:e + 1, agent])[0]):
+                    expected = 0.0 if target < 0 else (d(target) - d(here)) / 2.0
+                    assert hints[1 + move] == pytest.approx(expected, abs=1e-5)
+                    checked += known.size > 0 and target >= 0
+    assert checked > 500  # many of the checks ran with trash known and the move valid
+    with pytest.raises(ValueError, match="scalar_set must be one of"):
+        build_features(env.state, 150, scalar_set="hints")
 
 
 def test_policy_only_takes_allowed_moves_even_when_q_prefers_invalid_ones(scenario_b):
@@ -156,14 +194,16 @@ def test_policy_only_takes_allowed_moves_even_when_q_prefers_invalid_ones(scenar
         assert (env.positions[actions < 0] == before[actions < 0]).all()
 
 
-def test_checkpoint_round_trip_gives_identical_actions(tmp_path):
+@pytest.mark.parametrize("scalar_set", sorted(SCALAR_SETS))
+def test_checkpoint_round_trip_gives_identical_actions(tmp_path, scalar_set):
     grid = room_grid()
     world = WorldConfig(**ROOM_WORLD)
-    ckpt = random_checkpoint(world, seed=3)
+    ckpt = random_checkpoint(world, seed=3, scalar_set=scalar_set)
     path = save_checkpoint(tmp_path / "fleet.pt", ckpt.networks, world, {"map": "room"})
     assert path.with_suffix(".json").is_file()
     loaded = load_checkpoint(path)
     assert loaded.world == world and loaded.metadata["map"] == "room"
+    assert loaded.networks["cleaner"].config["scalar_set"] == scalar_set
     runs = []
     for source in (ckpt, loaded):
         env = CleanupEnv(grid, world, n_envs=4)
@@ -292,9 +332,12 @@ def test_resume_with_another_validation_protocol_rescores_the_kept_best(tmp_path
     out = tmp_path / "run"
     common = {"map": "room", "variant": "plain", "out": str(out), "n_envs": 8, "buffer": 5_000,
               "learning_starts": 500, "eval_every_seconds": 1e9, "checkpoint_every_seconds": 1e9,
-              "save_replay": False, "world": ROOM_WORLD}
+              "save_replay": False, "world": ROOM_WORLD, "scalar_set": "move-hints"}
     Trainer(room_grid(), TrainConfig(budget_seconds=6, eval_episodes=4, **common),
             log=lambda _line: None).run()
+    other_scalars = TrainConfig(budget_seconds=12, eval_episodes=4, **{**common, "scalar_set": "base"})
+    with pytest.raises(ValueError, match="resume it with --scalar-set move-hints"):
+        Trainer(room_grid(), other_scalars, log=lambda _line: None).run(resume=True)
     with open(out / "log.csv", newline="") as fh:  # a log from before the lr column
         rows = [r[:-1] for r in csv.reader(fh)]
     with open(out / "log.csv", "w", newline="") as fh:

@@ -10,6 +10,11 @@ Box averages come from summed-area tables of the shared channels (built once per
 step) and, for the sparse per-agent channels (trail, other vehicles), straight from their point
 lists. Features are stored as uint8 of sqrt(average) (sqrt keeps small far-field averages
 distinguishable after quantisation); the network reads value / 255.
+
+Scalars come in two sets: ``base`` (4: time left, covered share, known items, peak count) and
+``move-hints`` (13: those plus d(p), the distance to the nearest known trash that the reward
+charges, now and its change under each of the 8 moves). The hints exist because a few items
+20 cells away are faint in the 9 x 9-averaged far view, and cleaners that lose them wander.
 """
 
 from __future__ import annotations
@@ -27,12 +32,14 @@ WINDOW = 15
 SCALES = (1, 3, 9)
 N_BASE_CHANNELS = 6
 N_CHANNELS = N_BASE_CHANNELS * len(SCALES)
-N_SCALARS = 4
+N_SCALARS = 4  # the base set
+SCALAR_SETS = {"base": N_SCALARS, "move-hints": N_SCALARS + 1 + 8}
+DISTANCE_SCALE = 50.0  # d(p) now is given as min(d / 50, 1): about the far view's reach
 
 
 @dataclass
 class Features:
-    """views: (E, N, 18, 15, 15) uint8; scalars: (E, N, 4) float32; valid: (E, N, 8) bool
+    """views: (E, N, 18, 15, 15) uint8; scalars: (E, N, 4 or 13) float32; valid: (E, N, 8) bool
     (None where the caller did not ask for it: a decision masks through the shared routine)."""
 
     views: np.ndarray
@@ -151,6 +158,23 @@ def scalar_features(state: FleetState, episode_length: int) -> np.ndarray:
     return np.repeat(per_env[:, None, :], state.fleet.n, axis=1)
 
 
+def move_hints(state: FleetState) -> np.ndarray:
+    """(E, N, 9): min(d(p) / 50, 1) at each agent's cell, then (d(target) - d(p)) / 2 for each
+    of the 8 moves (0 for an invalid move, and everywhere while nothing is known). d is the
+    land-blind distance to the nearest known trash, as in the reward and Greedy."""
+    positions = state.positions
+    n_envs, n_agents = positions.shape
+    targets = np.stack([state.moves.targets(a, positions[:, a]) for a in range(n_agents)], axis=1)
+    query = np.concatenate([positions[:, :, None], np.where(targets >= 0, targets, positions[:, :, None])],
+                           axis=2)  # (E, N, 9): here, then the 8 targets
+    distance = state.belief.known_trash_distance_only(query.reshape(n_envs, -1))
+    distance = distance.reshape(n_envs, n_agents, 9).astype(np.float32)
+    hints = np.empty_like(distance)
+    hints[..., 0] = np.minimum(distance[..., 0] / DISTANCE_SCALE, 1.0)
+    hints[..., 1:] = (distance[..., 1:] - distance[..., :1]) / 2.0
+    return hints
+
+
 def valid_moves(state: FleetState) -> np.ndarray:
     """(E, N, 8) moves that stay on water and do not end on another vehicle's cell now."""
     positions = state.positions
@@ -173,9 +197,12 @@ def _quantise(views: np.ndarray) -> np.ndarray:
     return views.astype(np.uint8)
 
 
-def build_features(state: FleetState, episode_length: int, with_valid: bool = True) -> Features:
+def build_features(
+    state: FleetState, episode_length: int, with_valid: bool = True, scalar_set: str = "base",
+) -> Features:
     """All agents' egocentric features for every episode of a FleetState (``with_valid``: also
-    the moves allowed now, which training stores for its masked target argmax)."""
+    the moves allowed now, which training stores for its masked target argmax; ``scalar_set``:
+    a key of SCALAR_SETS)."""
     rows, cols = np.divmod(state.positions, state.grid.shape[1])
     views = _shared_views(state, rows, cols)  # (E, N, S, 6, W, W), channels 4-5 unset
     views[:, :, :, 4] = _point_views(rows, cols, *_trail_points(state), state.grid.shape)
@@ -183,4 +210,9 @@ def build_features(state: FleetState, episode_length: int, with_valid: bool = Tr
     e, n = views.shape[:2]
     quantised = _quantise(views.reshape(e, n, N_CHANNELS, WINDOW, WINDOW))
     valid = valid_moves(state) if with_valid else None
-    return Features(quantised, scalar_features(state, episode_length), valid)
+    scalars = scalar_features(state, episode_length)
+    if scalar_set == "move-hints":
+        scalars = np.concatenate([scalars, move_hints(state)], axis=2)
+    elif scalar_set != "base":
+        raise ValueError(f"scalar_set must be one of {sorted(SCALAR_SETS)}, got '{scalar_set}'")
+    return Features(quantised, scalars, valid)

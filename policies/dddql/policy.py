@@ -64,9 +64,11 @@ class DDDQLPolicy(Policy):
             team: DecisionNet(net) for team, net in self.networks.items()}
         self.episode_length = loaded.world.episode_length
         self.metadata = loaded.metadata
+        self.scalar_set = next(iter(self.networks.values())).config["scalar_set"]
 
     def q_values(self, state: FleetState) -> np.ndarray:
-        features = build_features(state, self.episode_length, with_valid=False)
+        features = build_features(state, self.episode_length, with_valid=False,
+                                  scalar_set=self.scalar_set)
         return team_q_values(self.q_functions, features, state.fleet.team)
 
     def act(self, state: FleetState) -> np.ndarray:

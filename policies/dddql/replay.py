@@ -53,12 +53,13 @@ class SumTree:
 class PrioritizedReplay:
     """One team's replay: states ring + transitions ring + sum tree over transitions."""
 
-    def __init__(self, capacity: int, alpha: float = 0.2, eps: float = 1e-3, seed: int = 0):
+    def __init__(self, capacity: int, alpha: float = 0.2, eps: float = 1e-3, seed: int = 0,
+                 n_scalars: int = N_SCALARS):
         self.capacity, self.alpha, self.eps = capacity, alpha, eps
         # a transition is added one step after its state, so keep a little more state history
         self.state_capacity = capacity + 4096
         self.views = np.zeros((self.state_capacity, N_CHANNELS, WINDOW, WINDOW), np.uint8)
-        self.scalars = np.zeros((self.state_capacity, N_SCALARS), np.float16)
+        self.scalars = np.zeros((self.state_capacity, n_scalars), np.float16)
         self.valid = np.zeros((self.state_capacity, 8), bool)
         self.state_next = 0
         self.state_index = np.zeros(capacity, np.int64)
@@ -135,6 +136,6 @@ class PrioritizedReplay:
 def features_rows(features: Features, agents: np.ndarray) -> tuple[np.ndarray, ...]:
     """Flatten the given agents' features to (E * len(agents), ...) rows, episode-major."""
     views = features.views[:, agents].reshape(-1, N_CHANNELS, WINDOW, WINDOW)
-    scalars = features.scalars[:, agents].reshape(-1, N_SCALARS)
+    scalars = features.scalars[:, agents].reshape(-1, features.scalars.shape[2])
     valid = features.valid[:, agents].reshape(-1, 8)
     return views, scalars, valid

@@ -33,7 +33,7 @@ from sim.moves import pick_best, pick_random
 
 from ..greedy import GreedyPolicy
 from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint, save_checkpoint
-from .features import Features, build_features
+from .features import SCALAR_SETS, Features, build_features
 from .inference import torch_q
 from .network import DuelingQNet, masked_argmax
 from .policy import TEAM_ID, DDDQLPolicy, team_q_values
@@ -82,6 +82,7 @@ class TrainConfig:
     threads: int = 1
     channels: int = 32
     hidden: int = 256
+    scalar_set: str = "base"  # features.SCALAR_SETS: "move-hints" adds d(p) per move
     world: dict = field(default_factory=dict)  # WorldConfig overrides
 
     def __post_init__(self) -> None:
@@ -91,6 +92,8 @@ class TrainConfig:
             raise ValueError(f"lr_decay_start must be in [0, 1), got {self.lr_decay_start}")
         if self.n_step < 1:
             raise ValueError(f"n_step must be at least 1, got {self.n_step}")
+        if self.scalar_set not in SCALAR_SETS:
+            raise ValueError(f"scalar_set must be one of {sorted(SCALAR_SETS)}, got '{self.scalar_set}'")
         if self.eval_episodes < 1:
             raise ValueError(f"eval_episodes must be at least 1, got {self.eval_episodes}")
 
@@ -113,10 +116,11 @@ class Team:
 
     def __init__(self, name: str, cfg: TrainConfig):
         self.name = name
-        self.net = DuelingQNet(cfg.channels, cfg.hidden)
+        self.net = DuelingQNet(cfg.channels, cfg.hidden, cfg.scalar_set)
         self.target = copy.deepcopy(self.net)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
-        self.replay = PrioritizedReplay(cfg.buffer, cfg.alpha, seed=cfg.seed + TEAM_ID[name])
+        self.replay = PrioritizedReplay(cfg.buffer, cfg.alpha, seed=cfg.seed + TEAM_ID[name],
+                                        n_scalars=SCALAR_SETS[cfg.scalar_set])
         self.last_loss = float("nan")
 
     def update(self, cfg: TrainConfig, beta: float) -> None:
@@ -293,7 +297,7 @@ class Trainer:
             p.episodes += len(finished)
             env.reset(self._train_seeds(len(finished)), finished)
             self.greedy.reset(env.state, finished)
-        self._features = build_features(env.state, self.world.episode_length)
+        self._features = build_features(env.state, self.world.episode_length, scalar_set=self.cfg.scalar_set)
         next_ids = self._store_states(self._features)
         self._store_transitions(actions, result.rewards, done, next_ids)
         self._last_state = next_ids
@@ -362,6 +366,10 @@ class Trainer:
         if not path.is_file():
             return False
         state = torch.load(path, map_location="cpu", weights_only=False)
+        saved_set = state["config"].get("scalar_set", "base")
+        if saved_set != self.cfg.scalar_set:
+            raise ValueError(f"{path} was trained with scalar set '{saved_set}', not "
+                             f"'{self.cfg.scalar_set}': resume it with --scalar-set {saved_set}")
         self.progress = Progress(**state["progress"])
         self.rng.bit_generator.state = state["rng"]
         for name, team in self.teams.items():
@@ -397,7 +405,8 @@ class Trainer:
         p = self.progress
         self.env.reset(self._train_seeds(cfg.n_envs))
         self.greedy.reset(self.env.state)
-        self._features = build_features(self.env.state, self.world.episode_length)
+        self._features = build_features(self.env.state, self.world.episode_length,
+                                        scalar_set=self.cfg.scalar_set)
         self._last_state = self._store_states(self._features)
         upgrade_log_header(self.out / "log.csv")
         with open(self.out / "log.csv", "a", newline="") as log_file:
