@@ -22,7 +22,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from policies.dddql.features import build_features
+from policies.dddql.checkpoint import load_checkpoint
+from policies.dddql.features import SCALAR_SETS, build_features
 from policies.dddql.inference import torch_q
 from policies.dddql.network import DuelingQNet
 from policies.dddql.policy import DDDQLPolicy, team_q_values
@@ -55,7 +56,7 @@ class PaperNet(nn.Module):
 
 def time_update(net: nn.Module, make_inputs, repeats: int) -> float:
     """Median ms of one double-DQN update on a batch of 128."""
-    target = type(net)() if not isinstance(net, DuelingQNet) else DuelingQNet()
+    target = DuelingQNet(**net.config) if isinstance(net, DuelingQNet) else type(net)()
     target.load_state_dict(net.state_dict())
     opt = torch.optim.Adam(net.parameters(), lr=1e-4)
     times = []
@@ -91,7 +92,8 @@ def time_decisions(grid, repeats: int) -> dict[str, float]:
         t1 = time.perf_counter()
         baseline.act(state)
         t2 = time.perf_counter()
-        features = build_features(state, policy.episode_length, with_valid=False)
+        features = build_features(state, policy.episode_length, with_valid=False,
+                                  scalar_set=policy.scalar_set)
         t3 = time.perf_counter()
         q = team_q_values(policy.q_functions, features, state.fleet.team)
         t4 = time.perf_counter()
@@ -117,9 +119,10 @@ def time_paper_decision(net: PaperNet, repeats: int) -> float:
     return statistics.median(times)
 
 
-def training_throughput(grid, seconds: float) -> tuple[float, float]:
+def training_throughput(grid, seconds: float, scalar_set: str) -> tuple[float, float]:
     with tempfile.TemporaryDirectory() as out:
         cfg = TrainConfig(map=str(grid.name), out=out, budget_seconds=seconds, buffer=50_000,
+                          scalar_set=scalar_set,
                           prefill_share=0.1, eval_every_seconds=1e9, checkpoint_every_seconds=1e9,
                           save_replay=False, eval_episodes=4)
         trainer = Trainer(grid, cfg, log=lambda _l: None)
@@ -137,14 +140,17 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     grid = load_grid(args.map)
-    ours = DuelingQNet()
+    # the shipped network's shape (its scalar set included), freshly initialised
+    config = load_checkpoint("scenario_A_greedy-guided").networks["scout"].config
+    ours = DuelingQNet(**config)
+    n_scalars = SCALAR_SETS[config["scalar_set"]]
     paper = PaperNet()
     n_ours = sum(p.numel() for p in ours.parameters())
     n_paper = sum(p.numel() for p in paper.parameters())
     print(f"parameters: ours {n_ours:,}, paper {n_paper:,} ({n_paper / n_ours:.0f}x)")
 
     def our_inputs():
-        return torch.randint(0, 256, (128, 18, 15, 15), dtype=torch.uint8), torch.rand(128, 4)
+        return torch.randint(0, 256, (128, 18, 15, 15), dtype=torch.uint8), torch.rand(128, n_scalars)
 
     def paper_inputs():
         return (torch.rand(128, 6, 62, 46),)
@@ -161,7 +167,7 @@ def main() -> None:
           f"of their numpy copy {decision['torch']:.3f} ms ({decision['torch'] / decision['decision']:.2f}x); "
           f"paper network forward only {paper_decision:.1f} ms "
           f"({paper_decision / decision['decision']:.0f}x)")
-    steps, updates = training_throughput(grid, args.train_seconds)
+    steps, updates = training_throughput(grid, args.train_seconds, config["scalar_set"])
     print(f"training ({args.train_seconds:.0f} s incl. greedy prefill, 32 envs): {steps:,.0f} env steps/s, "
           f"{updates:.1f} updates/s per team (averaged over the whole run)")
 
