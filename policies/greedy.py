@@ -58,9 +58,7 @@ class GreedyPolicy(Policy):
         """
         fleet, belief = state.fleet, state.belief
         n_envs, n_agents = state.positions.shape
-        targets = np.stack(
-            [state.moves.targets(a, state.positions[:, a]) for a in range(n_agents)], axis=1
-        )  # (E, N, 8)
+        targets = state.moves.all_targets(state.positions)  # (E, N, 8)
         # invalid moves get the agent's own cell so every query is a real cell; masked later
         query = np.where(targets >= 0, targets, state.positions[:, :, None])
         distance, _ = belief.known_trash_distance(query.reshape(n_envs, -1))

@@ -33,10 +33,17 @@ class MoveTables:
     def __init__(self, grid: Grid, fleet: Fleet):
         self.grid, self.fleet = grid, fleet
         self.per_agent = [grid.move_table(int(s)) for s in fleet.speed]
+        # (N, n_cells, 8): every agent's table, for the whole fleet's targets in one gather
+        self._stacked = np.stack(self.per_agent)
+        self._agent_index = np.arange(fleet.n)[None, :]
 
     def targets(self, agent: int, cells: np.ndarray) -> np.ndarray:
         """(E,) flat cells of one agent -> (E, 8) targets (-1 where the move is invalid)."""
         return self.per_agent[agent][cells]
+
+    def all_targets(self, positions: np.ndarray) -> np.ndarray:
+        """(E, N) flat cells of the fleet -> (E, N, 8) targets (-1 where the move is invalid)."""
+        return self._stacked[self._agent_index, positions]
 
 
 def resolve_moves(

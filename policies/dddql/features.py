@@ -164,9 +164,11 @@ def move_hints(state: FleetState) -> np.ndarray:
     land-blind distance to the nearest known trash, as in the reward and Greedy."""
     positions = state.positions
     n_envs, n_agents = positions.shape
-    targets = np.stack([state.moves.targets(a, positions[:, a]) for a in range(n_agents)], axis=1)
-    query = np.concatenate([positions[:, :, None], np.where(targets >= 0, targets, positions[:, :, None])],
-                           axis=2)  # (E, N, 9): here, then the 8 targets
+    query = np.empty((n_envs, n_agents, 9), np.int64)  # here, then the 8 targets
+    query[..., 0] = positions
+    targets = state.moves.all_targets(positions)
+    # an invalid move asks about the agent's own cell, so its hint is 0
+    query[..., 1:] = np.where(targets >= 0, targets, positions[..., None])
     distance = state.belief.known_trash_distance_only(query.reshape(n_envs, -1))
     distance = distance.reshape(n_envs, n_agents, 9).astype(np.float32)
     hints = np.empty_like(distance)
