@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from policies.dddql.checkpoint import load_checkpoint
-from policies.dddql.features import SCALAR_SETS, build_features
+from policies.dddql.features import build_features, n_scalars
 from policies.dddql.inference import torch_q
 from policies.dddql.network import DuelingQNet
 from policies.dddql.policy import DDDQLPolicy, team_q_values
@@ -143,14 +143,14 @@ def main() -> None:
     # the shipped network's shape (its scalar set included), freshly initialised
     config = load_checkpoint("scenario_A_greedy-guided").networks["scout"].config
     ours = DuelingQNet(**config)
-    n_scalars = SCALAR_SETS[config["scalar_set"]]
+    scalars_per_agent = n_scalars(config["scalar_set"])
     paper = PaperNet()
     n_ours = sum(p.numel() for p in ours.parameters())
     n_paper = sum(p.numel() for p in paper.parameters())
     print(f"parameters: ours {n_ours:,}, paper {n_paper:,} ({n_paper / n_ours:.0f}x)")
 
     def our_inputs():
-        return torch.randint(0, 256, (128, 18, 15, 15), dtype=torch.uint8), torch.rand(128, n_scalars)
+        return torch.randint(0, 256, (128, 18, 15, 15), dtype=torch.uint8), torch.rand(128, scalars_per_agent)
 
     def paper_inputs():
         return (torch.rand(128, 6, 62, 46),)

@@ -58,10 +58,8 @@ class GreedyPolicy(Policy):
         """
         fleet, belief = state.fleet, state.belief
         n_envs, n_agents = state.positions.shape
-        targets = state.moves.all_targets(state.positions)  # (E, N, 8)
-        # invalid moves get the agent's own cell so every query is a real cell; masked later
-        query = np.where(targets >= 0, targets, state.positions[:, :, None])
-        distance, _ = belief.known_trash_distance(query.reshape(n_envs, -1))
+        query = state.moves.targets_or_here(state.positions)  # (E, N, 8), masked later
+        distance = belief.known_trash_distance(query.reshape(n_envs, -1))
         scores = -distance.reshape(n_envs, n_agents, -1)
 
         model = belief.model

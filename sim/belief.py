@@ -16,7 +16,7 @@ import numpy as np
 
 from .config import Fleet
 from .grid import Grid
-from .nearest import flagged_distance, nearest_flagged
+from .nearest import flagged_distance
 
 
 @dataclass
@@ -81,12 +81,9 @@ class SharedBelief:
     def covered_fraction(self) -> np.ndarray:
         return self.covered_count / len(self.grid.water_flat)
 
-    def known_trash_distance(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """d(p): distance from (E, Q) flat cells to the nearest cell with Y_hat > 0, and that cell."""
-        return nearest_flagged(self.model[:, :-1] > 0, cells, self.grid.shape[1])
-
-    def known_trash_distance_only(self, cells: np.ndarray) -> np.ndarray:
-        """d(p) of :meth:`known_trash_distance` without the nearest cell (cheaper)."""
+    def known_trash_distance(self, cells: np.ndarray) -> np.ndarray:
+        """d(p): (E, Q) distance from flat cells to the nearest cell with Y_hat > 0 (0 while
+        nothing is known)."""
         return flagged_distance(self.model[:, :-1] > 0, cells, self.grid.shape[1])
 
     def discs(self, agent_cells: np.ndarray) -> np.ndarray:

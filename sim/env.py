@@ -129,7 +129,7 @@ class CleanupEnv:
         self.t += 1
         reward = None
         if self.with_rewards:
-            distance, _ = self.belief.known_trash_distance(self.positions)
+            distance = self.belief.known_trash_distance(self.positions)
             reward = rewards(self.config, self.fleet, distance, collected, seen)
         return StepResult(resolved, reward, collected, self.done)
 

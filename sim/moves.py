@@ -45,6 +45,12 @@ class MoveTables:
         """(E, N) flat cells of the fleet -> (E, N, 8) targets (-1 where the move is invalid)."""
         return self._stacked[self._agent_index, positions]
 
+    def targets_or_here(self, positions: np.ndarray) -> np.ndarray:
+        """:meth:`all_targets` with each invalid move's target replaced by the agent's own
+        cell, so that every entry is a real cell to look up (the caller masks invalid moves)."""
+        targets = self.all_targets(positions)
+        return np.where(targets >= 0, targets, positions[:, :, None])
+
 
 def resolve_moves(
     tables: MoveTables,

@@ -145,6 +145,13 @@ def _other_points(state: FleetState) -> tuple[np.ndarray, np.ndarray, np.ndarray
             np.broadcast_to(values[None], shape))
 
 
+def n_scalars(scalar_set: str) -> int:
+    """Scalars per agent of a scalar set, or ValueError naming the sets there are."""
+    if scalar_set not in SCALAR_SETS:
+        raise ValueError(f"scalar_set must be one of {sorted(SCALAR_SETS)}, got '{scalar_set}'")
+    return SCALAR_SETS[scalar_set]
+
+
 def scalar_features(state: FleetState, episode_length: int) -> np.ndarray:
     """(E, N, 4): time left share, covered share, known items / 100, peak model count / 10."""
     belief = state.belief
@@ -164,12 +171,9 @@ def move_hints(state: FleetState) -> np.ndarray:
     land-blind distance to the nearest known trash, as in the reward and Greedy."""
     positions = state.positions
     n_envs, n_agents = positions.shape
-    query = np.empty((n_envs, n_agents, 9), np.int64)  # here, then the 8 targets
-    query[..., 0] = positions
-    targets = state.moves.all_targets(positions)
-    # an invalid move asks about the agent's own cell, so its hint is 0
-    query[..., 1:] = np.where(targets >= 0, targets, positions[..., None])
-    distance = state.belief.known_trash_distance_only(query.reshape(n_envs, -1))
+    # here, then the 8 targets (an invalid move asks about the agent's own cell: hint 0)
+    query = np.concatenate([positions[..., None], state.moves.targets_or_here(positions)], axis=2)
+    distance = state.belief.known_trash_distance(query.reshape(n_envs, -1))
     distance = distance.reshape(n_envs, n_agents, 9).astype(np.float32)
     hints = np.empty_like(distance)
     hints[..., 0] = np.minimum(distance[..., 0] / DISTANCE_SCALE, 1.0)
@@ -182,8 +186,9 @@ def valid_moves(state: FleetState) -> np.ndarray:
     positions = state.positions
     out = np.empty((*positions.shape, 8), bool)
     others_of = other_agents(positions.shape[1])
+    all_targets = state.moves.all_targets(positions)
     for agent in range(positions.shape[1]):
-        targets = state.moves.targets(agent, positions[:, agent])
+        targets = all_targets[:, agent]
         others = positions[:, others_of[agent]]
         out[:, agent] = (targets >= 0) & ~(targets[:, :, None] == others[:, None, :]).any(axis=2)
     return out
@@ -213,8 +218,6 @@ def build_features(
     quantised = _quantise(views.reshape(e, n, N_CHANNELS, WINDOW, WINDOW))
     valid = valid_moves(state) if with_valid else None
     scalars = scalar_features(state, episode_length)
-    if scalar_set == "move-hints":
+    if n_scalars(scalar_set) > N_SCALARS:
         scalars = np.concatenate([scalars, move_hints(state)], axis=2)
-    elif scalar_set != "base":
-        raise ValueError(f"scalar_set must be one of {sorted(SCALAR_SETS)}, got '{scalar_set}'")
     return Features(quantised, scalars, valid)

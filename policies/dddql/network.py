@@ -1,8 +1,8 @@
 """The dueling Q-network: a small strided CNN over the egocentric multi-scale views.
 
 Input: (B, 18, 15, 15) uint8 views (6 channels x 3 scales, read as value / 255) and (B, 4)
-scalars (13 with the ``move-hints`` set, features.SCALAR_SETS). Two stride-2 convolutions take 15x15 to 4x4, a 256-unit layer mixes in the scalars,
-and the dueling head gives Q = V + A - mean(A) over the 8 moves. About 0.2 M parameters and
+scalars (13 with the ``move-hints`` set, features.SCALAR_SETS). Two stride-2 convolutions take
+15x15 to 4x4, a 256-unit layer mixes in the scalars, and the dueling head gives Q = V + A - mean(A) over the 8 moves. About 0.2 M parameters and
 0.6 M multiply-adds per agent, against the paper's 37 M parameters; the grid size never
 enters the network, so one trained on one map runs on any other.
 """
@@ -15,7 +15,7 @@ from torch import nn
 
 from sim import N_ACTIONS
 
-from .features import N_CHANNELS, SCALAR_SETS, WINDOW
+from .features import N_CHANNELS, WINDOW, n_scalars
 
 
 class DuelingQNet(nn.Module):
@@ -23,15 +23,14 @@ class DuelingQNet(nn.Module):
 
     def __init__(self, channels: int = 32, hidden: int = 256, scalar_set: str = "base"):
         super().__init__()
-        if scalar_set not in SCALAR_SETS:
-            raise ValueError(f"scalar_set must be one of {sorted(SCALAR_SETS)}, got '{scalar_set}'")
         self.trunk = nn.Sequential(
             nn.Conv2d(N_CHANNELS, channels, 3, stride=2, padding=1), nn.ReLU(),  # 15 -> 8
             nn.Conv2d(channels, channels, 3, stride=2, padding=1), nn.ReLU(),  # 8 -> 4
             nn.Flatten(),
         )
         side = (WINDOW + 1) // 4
-        self.mix = nn.Sequential(nn.Linear(channels * side * side + SCALAR_SETS[scalar_set], hidden), nn.ReLU())
+        inputs = channels * side * side + n_scalars(scalar_set)
+        self.mix = nn.Sequential(nn.Linear(inputs, hidden), nn.ReLU())
         self.value = nn.Linear(hidden, 1)
         self.advantage = nn.Linear(hidden, N_ACTIONS)
         self.config = {"channels": channels, "hidden": hidden, "scalar_set": scalar_set}

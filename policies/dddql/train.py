@@ -33,7 +33,7 @@ from sim.moves import pick_best, pick_random
 
 from ..greedy import GreedyPolicy
 from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint, save_checkpoint
-from .features import SCALAR_SETS, Features, build_features
+from .features import Features, build_features, n_scalars
 from .inference import torch_q
 from .network import DuelingQNet, masked_argmax
 from .policy import TEAM_ID, DDDQLPolicy, team_q_values
@@ -92,8 +92,7 @@ class TrainConfig:
             raise ValueError(f"lr_decay_start must be in [0, 1), got {self.lr_decay_start}")
         if self.n_step < 1:
             raise ValueError(f"n_step must be at least 1, got {self.n_step}")
-        if self.scalar_set not in SCALAR_SETS:
-            raise ValueError(f"scalar_set must be one of {sorted(SCALAR_SETS)}, got '{self.scalar_set}'")
+        n_scalars(self.scalar_set)  # raises on an unknown set
         if self.eval_episodes < 1:
             raise ValueError(f"eval_episodes must be at least 1, got {self.eval_episodes}")
 
@@ -120,7 +119,7 @@ class Team:
         self.target = copy.deepcopy(self.net)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
         self.replay = PrioritizedReplay(cfg.buffer, cfg.alpha, seed=cfg.seed + TEAM_ID[name],
-                                        n_scalars=SCALAR_SETS[cfg.scalar_set])
+                                        n_scalars=n_scalars(cfg.scalar_set))
         self.last_loss = float("nan")
 
     def update(self, cfg: TrainConfig, beta: float) -> None:
@@ -284,6 +283,10 @@ class Trainer:
                 np.repeat(ended[:, None], len(agents), 1)[moved], next_ids[name][moved],
             )
 
+    def _observe(self) -> Features:
+        """Every agent's features now, with the moves allowed (for the target argmax)."""
+        return build_features(self.env.state, self.world.episode_length, scalar_set=self.cfg.scalar_set)
+
     def env_step(self) -> None:
         """One batched step: act, step, auto-reset finished episodes, store transitions."""
         env, p = self.env, self.progress
@@ -297,7 +300,7 @@ class Trainer:
             p.episodes += len(finished)
             env.reset(self._train_seeds(len(finished)), finished)
             self.greedy.reset(env.state, finished)
-        self._features = build_features(env.state, self.world.episode_length, scalar_set=self.cfg.scalar_set)
+        self._features = self._observe()
         next_ids = self._store_states(self._features)
         self._store_transitions(actions, result.rewards, done, next_ids)
         self._last_state = next_ids
@@ -405,8 +408,7 @@ class Trainer:
         p = self.progress
         self.env.reset(self._train_seeds(cfg.n_envs))
         self.greedy.reset(self.env.state)
-        self._features = build_features(self.env.state, self.world.episode_length,
-                                        scalar_set=self.cfg.scalar_set)
+        self._features = self._observe()
         self._last_state = self._store_states(self._features)
         upgrade_log_header(self.out / "log.csv")
         with open(self.out / "log.csv", "a", newline="") as log_file:
