@@ -17,6 +17,7 @@ import numpy as np
 from .config import Fleet
 from .grid import Grid
 from .nearest import flagged_distance
+from .water_paths import flagged_path_distance
 
 
 @dataclass
@@ -85,6 +86,11 @@ class SharedBelief:
         """d(p): (E, Q) distance from flat cells to the nearest cell with Y_hat > 0 (0 while
         nothing is known)."""
         return flagged_distance(self.model[:, :-1] > 0, cells, self.grid.shape[1])
+
+    def known_trash_path_distance(self, cells: np.ndarray) -> np.ndarray:
+        """(E, Q) sailing distance from flat water cells to the nearest known trash (0 while
+        nothing is known, inf where none can be reached)."""
+        return flagged_path_distance(*self.grid.water_paths, self.model > 0, cells)
 
     def discs(self, agent_cells: np.ndarray) -> np.ndarray:
         """(E, N) flat agent cells -> (E, N, D) flat disc cells, sentinel padded."""

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
+from .water_paths import water_index, water_path_table
+
 # Action k points at angle k*pi/4 with 0 = +row, 2 = +col, 4 = -row, 6 = -col.
 N_ACTIONS = 8
 ACTION_DELTAS = np.array(
@@ -169,6 +171,15 @@ class Grid:
     def distance_to_water(self) -> np.ndarray:
         """(H, W) Euclidean distance from each cell centre to the nearest water centre."""
         return distance_transform_edt(~self.mask)
+
+    @cached_property
+    def water_paths(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sailing distances: the (n_water, n_water) float16 shortest speed-1 path lengths
+        over water and the (H*W + 1,) water index of each flat cell (-1 for land and the
+        belief's sentinel column); see :mod:`sim.water_paths`."""
+        step_lengths = np.hypot(*ACTION_DELTAS.T.astype(float))
+        table = water_path_table(self.move_table(1), self.water_flat, step_lengths)
+        return table, water_index(self.n_cells, self.water_flat)
 
 
 def _build_move_table(mask: np.ndarray, speed: int) -> np.ndarray:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import heapq
+
 import numpy as np
 import pytest
 import torch
@@ -176,6 +178,58 @@ def test_move_hints_give_the_distance_to_known_trash_now_and_its_change_per_move
     assert checked > 500  # many of the checks ran with trash known and the move valid
     with pytest.raises(ValueError, match="scalar_set must be one of"):
         build_features(env.state, 150, scalar_set="hints")
+
+
+def sailing_distances(grid, sources: np.ndarray) -> np.ndarray:
+    """Multi-source Dijkstra over water with 8 neighbours (1 straight, sqrt(2) diagonal),
+    written out plainly: (H*W,) distance to the nearest source, inf where unreachable."""
+    h, w = grid.shape
+    dist = np.full(h * w, np.inf)
+    heap = [(0.0, int(s)) for s in sources]
+    dist[sources] = 0.0
+    while heap:
+        d, cell = heapq.heappop(heap)
+        if d > dist[cell]:
+            continue
+        r, c = divmod(cell, w)
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                nr, nc = r + dr, c + dc
+                if (dr or dc) and 0 <= nr < h and 0 <= nc < w and grid.mask[nr, nc]:
+                    nd = d + float(np.hypot(dr, dc))
+                    if nd < dist[nr * w + nc]:
+                        dist[nr * w + nc] = nd
+                        heapq.heappush(heap, (nd, nr * w + nc))
+    return dist
+
+
+def test_path_hints_give_the_sailing_distance_to_known_trash_now_and_per_move(scenario_b):
+    """The path-hints scalars against a plain Dijkstra from the known items; Scenario B's
+    piers make it differ from the land-blind move hints."""
+    env = CleanupEnv(scenario_b, n_envs=2)
+    env.reset([31, 32])
+    rng = np.random.default_rng(3)
+    checked = differs = 0
+    for step in range(25):
+        env.step(env.state.decide(lambda _a, allowed, _t: pick_random(allowed, rng)))
+        if step % 4:
+            continue
+        features = build_features(env.state, 150, scalar_set="path-hints")
+        land_blind = build_features(env.state, 150, scalar_set="move-hints").scalars
+        for e in range(2):
+            known = np.flatnonzero(env.state.belief.model[e, :-1] > 0)
+            d = sailing_distances(scenario_b, known) if known.size else np.zeros(scenario_b.n_cells)
+            for agent in range(4):
+                here = env.positions[e, agent]
+                hints = features.scalars[e, agent, 4:]
+                assert hints[0] == pytest.approx(min(d[here] / 50.0, 1.0), rel=2e-3, abs=1e-6)
+                targets = env.state.moves.targets(agent, env.positions[e:e + 1, agent])[0]
+                for move, target in enumerate(targets):
+                    expected = 0.0 if target < 0 else (d[target] - d[here]) / 2.0
+                    assert hints[1 + move] == pytest.approx(expected, abs=0.06)  # float16 table
+                    checked += known.size > 0 and target >= 0
+                differs += not np.allclose(hints, land_blind[e, agent, 4:], atol=0.06)
+    assert checked > 150 and differs > 0
 
 
 def test_policy_only_takes_allowed_moves_even_when_q_prefers_invalid_ones(scenario_b):

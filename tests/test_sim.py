@@ -12,6 +12,7 @@ from sim.grid import SHORE_LOOKUP_SIDE
 from sim.metrics import mean_ci, mse_paper, mse_plain, ptc
 from sim.moves import pick_random
 from sim.trash import SHORE_INSET, _nearest_water, _push_back, keep_on_water
+from sim.water_paths import flagged_path_distance
 
 from .conftest import grid_from_text
 
@@ -33,6 +34,35 @@ def test_scout_cannot_hop_over_land_but_cleaner_moves_one():
     assert cleaner[start, 6] == -1  # off the map
     assert scout[0, 4] == -1  # -row from row 0 leaves the map
     assert scout[0, 1] == 2 * w + 2  # diagonal two cells: (0,0) -> (2,2) over (1,1)
+
+
+PIER = """
+..#..
+..#..
+..#..
+..#..
+.....
+#...#
+"""
+
+
+def test_sailing_distance_goes_round_the_pier_and_is_inf_where_cut_off():
+    grid = grid_from_text(PIER.strip() + "\n#####\n..###")  # two last water cells cut off
+    table, index = grid.water_paths
+    w = grid.shape[1]
+    a, b = index[0 * w + 1], index[0 * w + 3]  # (0, 1) and (0, 3), land between them
+    # down to (3, 1), diagonally under the pier's end to (4, 2) and up to (3, 3), then to (0, 3)
+    assert float(table[a, b]) == pytest.approx(6 + 2 * np.sqrt(2), rel=1e-3)
+    assert float(table[a, b]) == float(table[b, a])
+    assert table[a, a] == 0 and table[a, index[0 * w]] == 1
+    assert np.isinf(table[a, index[7 * w]])  # (7, 0) is not connected to the rest
+    assert index[2] == -1 and index[-1] == -1  # land, and the belief's sentinel column
+    flags = np.zeros((2, grid.n_cells + 1), bool)
+    flags[0, 0 * w + 3] = True  # a known item across the pier; episode 1 knows nothing
+    query = np.array([[0 * w + 1, 7 * w], [0 * w + 1, 7 * w]])
+    got = flagged_path_distance(table, index, flags, query)
+    assert got[0, 0] == pytest.approx(6 + 2 * np.sqrt(2), rel=1e-3) and np.isinf(got[0, 1])
+    assert (got[1] == 0).all()
 
 
 def test_move_directions_follow_spec_angles():

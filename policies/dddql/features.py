@@ -11,10 +11,12 @@ step) and, for the sparse per-agent channels (trail, other vehicles), straight f
 lists. Features are stored as uint8 of sqrt(average) (sqrt keeps small far-field averages
 distinguishable after quantisation); the network reads value / 255.
 
-Scalars come in two sets: ``base`` (4: time left, covered share, known items, peak count) and
+Scalars come in three sets: ``base`` (4: time left, covered share, known items, peak count),
 ``move-hints`` (13: those plus d(p), the distance to the nearest known trash that the reward
-charges, now and its change under each of the 8 moves). The hints exist because a few items
-20 cells away are faint in the 9 x 9-averaged far view, and cleaners that lose them wander.
+charges, now and its change under each of the 8 moves) and ``path-hints`` (13: the same on
+the sailing distance over water, which does not point across a pier). The hints exist because
+a few items 20 cells away are faint in the 9 x 9-averaged far view, and cleaners that lose
+them wander.
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ SCALES = (1, 3, 9)
 N_BASE_CHANNELS = 6
 N_CHANNELS = N_BASE_CHANNELS * len(SCALES)
 N_SCALARS = 4  # the base set
-SCALAR_SETS = {"base": N_SCALARS, "move-hints": N_SCALARS + 1 + 8}
+SCALAR_SETS = {"base": N_SCALARS, "move-hints": N_SCALARS + 1 + 8, "path-hints": N_SCALARS + 1 + 8}
+HINT_SETS = {"move-hints": "land-blind", "path-hints": "sailing"}  # which d the hints measure
 DISTANCE_SCALE = 50.0  # d(p) now is given as min(d / 50, 1): about the far view's reach
 
 
@@ -165,19 +168,23 @@ def scalar_features(state: FleetState, episode_length: int) -> np.ndarray:
     return np.repeat(per_env[:, None, :], state.fleet.n, axis=1)
 
 
-def move_hints(state: FleetState) -> np.ndarray:
+def move_hints(state: FleetState, sailing: bool = False) -> np.ndarray:
     """(E, N, 9): min(d(p) / 50, 1) at each agent's cell, then (d(target) - d(p)) / 2 for each
     of the 8 moves (0 for an invalid move, and everywhere while nothing is known). d is the
-    land-blind distance to the nearest known trash, as in the reward and Greedy."""
+    distance to the nearest known trash: land-blind, as in the reward and Greedy, or with
+    ``sailing`` the shortest way over water (1 and 0 while no known item can be reached)."""
     positions = state.positions
     n_envs, n_agents = positions.shape
     # here, then the 8 targets (an invalid move asks about the agent's own cell: hint 0)
     query = np.concatenate([positions[..., None], state.moves.targets_or_here(positions)], axis=2)
-    distance = state.belief.known_trash_distance(query.reshape(n_envs, -1))
-    distance = distance.reshape(n_envs, n_agents, 9).astype(np.float32)
+    belief = state.belief
+    measure = belief.known_trash_path_distance if sailing else belief.known_trash_distance
+    distance = measure(query.reshape(n_envs, -1)).reshape(n_envs, n_agents, 9).astype(np.float32)
     hints = np.empty_like(distance)
     hints[..., 0] = np.minimum(distance[..., 0] / DISTANCE_SCALE, 1.0)
     hints[..., 1:] = (distance[..., 1:] - distance[..., :1]) / 2.0
+    if sailing:  # unreachable items (inf - inf): as if nothing were known
+        hints[..., 1:] = np.nan_to_num(hints[..., 1:], nan=0.0, posinf=0.0, neginf=0.0)
     return hints
 
 
@@ -219,5 +226,6 @@ def build_features(
     valid = valid_moves(state) if with_valid else None
     scalars = scalar_features(state, episode_length)
     if n_scalars(scalar_set) > N_SCALARS:
-        scalars = np.concatenate([scalars, move_hints(state)], axis=2)
+        hints = move_hints(state, sailing=HINT_SETS[scalar_set] == "sailing")
+        scalars = np.concatenate([scalars, hints], axis=2)
     return Features(quantised, scalars, valid)

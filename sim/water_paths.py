@@ -1,0 +1,71 @@
+"""Shortest sailing distances between water cells, and the distance to the nearest flagged
+cell by them.
+
+The reward's d(p) is land-blind (SPEC): across a pier the nearest item as the crow flies
+can be a long way round. A policy that wants the way a cleaner must actually sail reads these
+instead: the length of the shortest path of speed-1 moves over water (1 per straight step,
+sqrt(2) per diagonal one), for all pairs of water cells at once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from .nearest import flagged_cells
+
+MAX_WATER_CELLS = 16_000  # all pairs in float16: 512 MB at this size
+
+
+def water_path_table(
+    move_table: np.ndarray, water_flat: np.ndarray, step_lengths: np.ndarray
+) -> np.ndarray:
+    """(n_water, n_water) float16 path lengths between water cells (inf where unconnected).
+
+    Args:
+        move_table: (n_cells, 8) speed-1 targets, -1 where a move is invalid.
+        water_flat: (n_water,) flat indices of the water cells, ascending.
+        step_lengths: (8,) length of each move (1 or sqrt(2)).
+    """
+    n_water = len(water_flat)
+    if n_water > MAX_WATER_CELLS:
+        raise ValueError(f"water path distances are kept for all pairs of water cells: "
+                         f"{n_water} water cells is more than the {MAX_WATER_CELLS} supported")
+    index = water_index(move_table.shape[0], water_flat)
+    targets = move_table[water_flat]
+    source, action = np.nonzero(targets >= 0)
+    graph = csr_matrix((step_lengths[action], (source, index[targets[source, action]])),
+                       shape=(n_water, n_water))
+    return dijkstra(graph, directed=True).astype(np.float16)
+
+
+def water_index(n_cells: int, water_flat: np.ndarray) -> np.ndarray:
+    """(n_cells + 1,) position of each flat cell among the water cells, -1 for land and for
+    the sentinel column the belief arrays carry."""
+    index = np.full(n_cells + 1, -1, np.int64)
+    index[water_flat] = np.arange(len(water_flat))
+    return index
+
+
+def flagged_path_distance(
+    table: np.ndarray, index: np.ndarray, flags: np.ndarray, query: np.ndarray
+) -> np.ndarray:
+    """(E, Q) path length from each query cell to the nearest flagged water cell of its
+    episode; 0 where the episode flags no water cell, inf where none is reachable.
+
+    Args:
+        table, index: :func:`water_path_table` and :func:`water_index` of the grid.
+        flags: (E, n) bool over flat cells (columns past the grid are ignored).
+        query: (E, Q) flat water cells.
+    """
+    flagged = flags[:, : len(index) - 1] & (index[:-1] >= 0)
+    cells, counts = flagged_cells(flagged)
+    if cells.shape[1] == 0:
+        return np.zeros(query.shape, np.float32)
+    rows = index[query][:, :, None]  # (E, Q, 1)
+    columns = index[cells][:, None, :]  # (E, 1, L); padding (-1) reads the sentinel: masked
+    lengths = table[rows, columns]
+    lengths = np.where(columns >= 0, lengths, np.inf).min(axis=2).astype(np.float32)
+    lengths[counts == 0] = 0.0
+    return lengths
