@@ -80,20 +80,34 @@ def resolve_moves(
     # undecided agents block their current cell; absent ones block nothing
     claimed = positions.copy() if present is None else np.where(present, positions, -2)
     others_of = other_agents(n_agents)
+    all_targets = tables.all_targets(positions)
     for agent in tables.fleet.decision_order:
         if deciding is not None and not deciding[agent]:
             continue
-        targets = tables.targets(agent, positions[:, agent])
+        targets = all_targets[:, agent]
         others = claimed[:, others_of[agent]]
-        allowed = (targets >= 0) & ~(targets[:, :, None] == others[:, None, :]).any(axis=2)
+        allowed = (targets >= 0) & (targets[:, :, None] != others[:, None, :]).all(axis=2)
         if present is not None:
             allowed &= present[:, agent : agent + 1]
         chosen = np.asarray(choose(int(agent), allowed, targets), dtype=np.int64)
+        if n_envs == 1:  # a field decision: scalar checks beat five boolean-indexing passes
+            _take_one(int(chosen[0]), allowed[0], targets[0], actions[0], claimed[0], agent)
+            continue
         ok = (chosen >= 0) & (chosen < allowed.shape[1])
         ok[ok] = allowed[env[ok], chosen[ok]]
         actions[ok, agent] = chosen[ok]
         claimed[ok, agent] = targets[env[ok], chosen[ok]]
     return actions
+
+
+def _take_one(
+    chosen: int, allowed: np.ndarray, targets: np.ndarray, actions: np.ndarray,
+    claimed: np.ndarray, agent: int,
+) -> None:
+    """One episode's part of :func:`resolve_moves`: record the chosen move if it is allowed."""
+    if 0 <= chosen < len(allowed) and allowed[chosen]:
+        actions[agent] = chosen
+        claimed[agent] = targets[chosen]
 
 
 def apply_moves(tables: MoveTables, positions: np.ndarray, actions: np.ndarray) -> np.ndarray:

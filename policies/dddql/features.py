@@ -37,6 +37,7 @@ N_CHANNELS = N_BASE_CHANNELS * len(SCALES)
 N_SCALARS = 4  # the base set
 SCALAR_SETS = {"base": N_SCALARS, "move-hints": N_SCALARS + 1 + 8, "path-hints": N_SCALARS + 1 + 8}
 HINT_SETS = {"move-hints": "land-blind", "path-hints": "sailing"}  # which d the hints measure
+MATMUL_SIDE = 256  # summed-area tables by matrix products up to this grid side
 DISTANCE_SCALE = 50.0  # d(p) now is given as min(d / 50, 1): about the far view's reach
 
 
@@ -56,6 +57,21 @@ _SIDE = np.array(SCALES)[:, None]
 _AREA32 = np.array([s * s for s in SCALES], np.float32)[:, None, None, None]  # (S, 1, 1, 1)
 
 
+@dataclass
+class Bounds:
+    """Every agent's window-cell boxes: (lo, hi) row edges and (lo, hi) column edges, each
+    (E, N, S, WINDOW), clipped to the grid (computed once per build, used by every channel)."""
+
+    rows: tuple[np.ndarray, np.ndarray]
+    cols: tuple[np.ndarray, np.ndarray]
+
+    @classmethod
+    def of(cls, state: FleetState) -> Bounds:
+        h, w = state.grid.shape
+        rows, cols = np.divmod(state.positions, w)
+        return cls(_box_bounds(rows, h), _box_bounds(cols, w))
+
+
 def _box_bounds(centre: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """(E, N) centre coordinate -> (E, N, S, WINDOW) [lo, hi) box edges along one axis, clipped."""
     lo = centre[..., None, None] + _OFFSETS
@@ -63,22 +79,40 @@ def _box_bounds(centre: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     return np.minimum(np.maximum(lo, 0), size), np.minimum(np.maximum(lo + _SIDE, 0), size)
 
 
-def _shared_views(state: FleetState, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def _summed_area(planes: np.ndarray) -> np.ndarray:
+    """(E, P, H, W) integer-valued float32 planes -> (E, P, H + 1, W + 1) summed-area tables
+    (entry [y, x] sums rows < y and columns < x). On grids up to MATMUL_SIDE a side, two
+    products with 0/1 triangles beat two cumsums along strided axes 2x; the sums are
+    integers below 2^24, so both ways are exact and give the same table."""
+    h, w = planes.shape[2:]
+    if max(h, w) > MATMUL_SIDE:
+        table = np.zeros((*planes.shape[:2], h + 1, w + 1), np.float32)
+        np.cumsum(planes, axis=2, out=table[:, :, 1:, 1:])
+        np.cumsum(table[:, :, 1:, 1:], axis=3, out=table[:, :, 1:, 1:])
+        return table
+    rows_before, columns_before = _prefix_triangles(h, w)
+    return rows_before @ planes @ columns_before
+
+
+@lru_cache(maxsize=8)
+def _prefix_triangles(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """(H + 1, H) [y, r] = r < y and (W, W + 1) [c, x] = c < x, as float32."""
+    return (np.tril(np.ones((h + 1, h), np.float32), -1),
+            np.triu(np.ones((w, w + 1), np.float32), 1))
+
+
+def _shared_views(state: FleetState, bounds: Bounds) -> np.ndarray:
     """(E, N, 3 scales, 6 channels, W, W) with the box averages of channels 0-3 filled in
     (channels 4 and 5, the sparse per-agent ones, are left for the caller)."""
     h, w = state.grid.shape
-    n_envs, n_agents = rows.shape
+    n_envs, n_agents = bounds.rows[0].shape[:2]
     # Integer-valued planes keep the float32 tables exact; the per-plane scale comes after.
     planes, scale_of = _integer_planes(state)
-    table = np.zeros((n_envs, 4, h + 1, w + 1), np.float32)
-    np.cumsum(planes, axis=2, out=table[:, :, 1:, 1:])
-    np.cumsum(table[:, :, 1:, 1:], axis=3, out=table[:, :, 1:, 1:])
-    flat = table.reshape(-1)
+    flat = _summed_area(planes).reshape(-1)
     # flat index of (env, plane, row, col) = ((env*4 + plane)*(h+1) + row)*(w+1) + col
     plane = ((np.arange(n_envs)[:, None] * 4 + np.arange(4)) * (h + 1) * (w + 1))
     plane = plane[:, None, None, :, None, None]  # (E, 1, 1, 4, 1, 1)
-    r0, r1 = _box_bounds(rows, h)  # (E, N, S, W)
-    c0, c1 = _box_bounds(cols, w)
+    (r0, r1), (c0, c1) = bounds.rows, bounds.cols  # (E, N, S, W)
     r0, r1 = r0[:, :, :, None, :, None] * (w + 1), r1[:, :, :, None, :, None] * (w + 1)
     c0, c1 = c0[:, :, :, None, None, :], c1[:, :, :, None, None, :]
     total = flat.take(plane + r1 + c1) - flat.take(plane + r0 + c1)
@@ -104,18 +138,17 @@ def _integer_planes(state: FleetState) -> tuple[np.ndarray, np.ndarray]:
     return planes.reshape(belief.n_envs, 4, *grid.shape), scale
 
 
-def _point_views(
-    rows: np.ndarray, cols: np.ndarray, pr: np.ndarray, pc: np.ndarray, values: np.ndarray,
-    shape: tuple[int, int],
-) -> np.ndarray:
-    """Box averages of sparse points: centres (E, N), points (E, N, P) -> (E, N, 3, W, W)."""
-    h, w = shape
-    r0, r1 = _box_bounds(rows, h)  # (E, N, S, W)
-    c0, c1 = _box_bounds(cols, w)
-    in_row = (pr[:, :, None, :, None] >= r0[:, :, :, None, :]) & (pr[:, :, None, :, None] < r1[:, :, :, None, :])
-    in_col = (pc[:, :, None, :, None] >= c0[:, :, :, None, :]) & (pc[:, :, None, :, None] < c1[:, :, :, None, :])
-    weighted = np.multiply(in_row, values[:, :, None, :, None], dtype=np.float32)  # (E, N, S, P, W)
-    return np.matmul(weighted.swapaxes(-1, -2), in_col.astype(np.float32)) / _AREA32[:, 0]
+def _point_views(bounds: Bounds, pr: np.ndarray, pc: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Box averages of sparse points: points (E, N, K, P) of K channels around each agent
+    -> (E, N, 3, K, W, W)."""
+    (r0, r1), (c0, c1) = bounds.rows, bounds.cols  # (E, N, S, W)
+    r0, r1 = r0[:, :, :, None, None, :], r1[:, :, :, None, None, :]
+    c0, c1 = c0[:, :, :, None, None, :], c1[:, :, :, None, None, :]
+    pr, pc = pr[:, :, None, :, :, None], pc[:, :, None, :, :, None]  # (E, N, 1, K, P, 1)
+    in_row = (pr >= r0) & (pr < r1)  # (E, N, S, K, P, W)
+    in_col = (pc >= c0) & (pc < c1)
+    weighted = np.multiply(in_row, values[:, :, None, :, :, None], dtype=np.float32)
+    return np.matmul(weighted.swapaxes(-1, -2), in_col.astype(np.float32)) / _AREA32
 
 
 @lru_cache(maxsize=8)
@@ -136,16 +169,29 @@ def _trail_points(state: FleetState) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return pr, pc, values
 
 
-def _other_points(state: FleetState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For each observer, every vehicle as a point with its channel-5 mark (itself 0)."""
-    positions, fleet = state.positions, state.fleet
-    n = fleet.n
-    marks = np.where(fleet.team == CLEANER, CLEANER_MARK, SCOUT_MARK)
-    values = np.where(np.eye(n, dtype=bool), 0.0, marks[None, :])  # (observer, other)
-    pr, pc = np.divmod(positions, state.grid.shape[1])
-    shape = (positions.shape[0], n, n)
-    return (np.broadcast_to(pr[:, None, :], shape), np.broadcast_to(pc[:, None, :], shape),
-            np.broadcast_to(values[None], shape))
+def _sparse_points(state: FleetState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Channels 4 and 5 as (E, N, 2, P) point rows, columns and values: each agent's trail,
+    and every vehicle with its channel-5 mark as seen by each observer (itself 0); the shorter
+    list is padded with zero-valued points, so one :func:`_point_views` pass serves both."""
+    trail_rows, trail_cols, trail_values_ = _trail_points(state)
+    n_envs, n_agents, length = trail_rows.shape
+    shape = (n_envs, n_agents, 2, max(length, n_agents))
+    rows, cols = np.zeros(shape, np.int64), np.zeros(shape, np.int64)
+    values = np.zeros(shape)
+    rows[:, :, 0, :length], cols[:, :, 0, :length] = trail_rows, trail_cols
+    values[:, :, 0, :length] = trail_values_
+    vehicle_rows, vehicle_cols = np.divmod(state.positions, state.grid.shape[1])
+    rows[:, :, 1, :n_agents] = vehicle_rows[:, None, :]
+    cols[:, :, 1, :n_agents] = vehicle_cols[:, None, :]
+    values[:, :, 1, :n_agents] = _vehicle_marks(tuple(state.fleet.team))
+    return rows, cols, values
+
+
+@lru_cache(maxsize=16)
+def _vehicle_marks(team: tuple[int, ...]) -> np.ndarray:
+    """(observer, vehicle) channel-5 marks: the vehicle's team mark, 0 for the observer."""
+    marks = np.where(np.array(team) == CLEANER, CLEANER_MARK, SCOUT_MARK)
+    return np.where(np.eye(len(team), dtype=bool), 0.0, marks[None, :])
 
 
 def n_scalars(scalar_set: str) -> int:
@@ -217,10 +263,9 @@ def build_features(
     """All agents' egocentric features for every episode of a FleetState (``with_valid``: also
     the moves allowed now, which training stores for its masked target argmax; ``scalar_set``:
     a key of SCALAR_SETS)."""
-    rows, cols = np.divmod(state.positions, state.grid.shape[1])
-    views = _shared_views(state, rows, cols)  # (E, N, S, 6, W, W), channels 4-5 unset
-    views[:, :, :, 4] = _point_views(rows, cols, *_trail_points(state), state.grid.shape)
-    views[:, :, :, 5] = _point_views(rows, cols, *_other_points(state), state.grid.shape)
+    bounds = Bounds.of(state)
+    views = _shared_views(state, bounds)  # (E, N, S, 6, W, W), channels 4-5 unset
+    views[:, :, :, 4:] = _point_views(bounds, *_sparse_points(state))
     e, n = views.shape[:2]
     quantised = _quantise(views.reshape(e, n, N_CHANNELS, WINDOW, WINDOW))
     valid = valid_moves(state) if with_valid else None

@@ -76,8 +76,11 @@ class NumpyQNet:
         self.w_mix_conv = conv_part.reshape(mix_w.shape[0], -1).T.copy()
         self.w_mix_scalars = mix_w[:, n_conv:].T.copy()
         self.b_mix = _numpy(mix.bias)
-        self.w_head = np.concatenate([_numpy(net.value.weight), _numpy(net.advantage.weight)]).T.copy()
-        self.b_head = np.concatenate([_numpy(net.value.bias), _numpy(net.advantage.bias)])
+        # Q = V + A - mean(A) is linear in the hidden layer: one (hidden, 8) product gives it
+        value_w, advantage_w = _numpy(net.value.weight), _numpy(net.advantage.weight)
+        value_b, advantage_b = _numpy(net.value.bias), _numpy(net.advantage.bias)
+        self.w_q = (value_w + advantage_w - advantage_w.mean(axis=0)).T.copy()  # (hidden, 8)
+        self.b_q = value_b + advantage_b - advantage_b.mean()
         self.index1 = _patch_index(WINDOW, N_CHANNELS, channels_last=False)
         self.index2 = _patch_index(_out_side(WINDOW), channels, channels_last=True)
 
@@ -97,9 +100,9 @@ class NumpyQNet:
         hidden += scalars.astype(np.float32, copy=False) @ self.w_mix_scalars
         hidden += self.b_mix
         np.maximum(hidden, 0.0, out=hidden)
-        head = hidden @ self.w_head + self.b_head  # (B, 1 + 8): value, advantages
-        advantage = head[:, 1:]
-        return head[:, :1] + advantage - advantage.mean(axis=1, keepdims=True)
+        q = hidden @ self.w_q
+        q += self.b_q
+        return q
 
 
 def _padded(x: np.ndarray, channels_last: bool) -> np.ndarray:

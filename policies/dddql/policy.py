@@ -8,6 +8,8 @@ move, so a claimed node or a swap is never chosen.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from sim import CLEANER, SCOUT, FleetState
@@ -39,6 +41,12 @@ def team_q_values(
 def team_members(team: np.ndarray) -> list[tuple[str, slice | np.ndarray]]:
     """Each team present in the fleet with its agents: a slice where they are contiguous (the
     usual fleet order), so that selecting them copies nothing."""
+    return _team_members(tuple(int(t) for t in team))
+
+
+@lru_cache(maxsize=64)
+def _team_members(team: tuple[int, ...]) -> list[tuple[str, slice | np.ndarray]]:
+    team = np.array(team)
     members = []
     for name in TEAMS:
         agents = np.flatnonzero(team == TEAM_ID[name])
