@@ -24,9 +24,9 @@ from torch import nn
 
 from policies.dddql.checkpoint import load_checkpoint
 from policies.dddql.features import build_features, n_scalars
-from policies.dddql.inference import torch_q
+from policies.dddql.inference import one_blas_thread, team_q_values, torch_q
 from policies.dddql.network import DuelingQNet
-from policies.dddql.policy import DDDQLPolicy, team_q_values
+from policies.dddql.policy import DDDQLPolicy
 from policies.dddql.train import TrainConfig, Trainer
 from sim import CleanupEnv, WorldConfig, load_grid
 from sim.moves import pick_best
@@ -81,7 +81,8 @@ def time_decisions(grid, repeats: int) -> dict[str, float]:
     networks; and the decision path's parts (features, Q-values, masking)."""
     policy = DDDQLPolicy(seed=0, checkpoint="scenario_A_greedy-guided")
     baseline = DDDQLPolicy(seed=0, checkpoint="scenario_A_greedy-guided")
-    baseline.q_functions = {name: torch_q(net, one_thread=True) for name, net in baseline.networks.items()}
+    torch_nets = {name: torch_q(net, one_thread=True) for name, net in baseline.networks.items()}
+    baseline.fleet_q = lambda features, team: team_q_values(torch_nets, features, team)
     env = CleanupEnv(grid, WorldConfig(), n_envs=1, with_rewards=False)
     env.reset([0])
     times: dict[str, list[float]] = {k: [] for k in ("decision", "torch", "features", "q", "masking")}
@@ -92,13 +93,14 @@ def time_decisions(grid, repeats: int) -> dict[str, float]:
         t1 = time.perf_counter()
         baseline.act(state)
         t2 = time.perf_counter()
-        features = build_features(state, policy.episode_length, with_valid=False,
-                                  scalar_set=policy.scalar_set)
-        t3 = time.perf_counter()
-        q = team_q_values(policy.q_functions, features, state.fleet.team)
-        t4 = time.perf_counter()
-        state.decide(lambda agent, allowed, _t, q=q: pick_best(q[:, agent], allowed, policy.rng))
-        t5 = time.perf_counter()
+        with one_blas_thread():  # as act() runs them
+            features = build_features(state, policy.episode_length, with_valid=False,
+                                      scalar_set=policy.scalar_set)
+            t3 = time.perf_counter()
+            q = policy.fleet_q(features, state.fleet.team)
+            t4 = time.perf_counter()
+            state.decide(lambda agent, allowed, _t, q=q: pick_best(q[:, agent], allowed, policy.rng))
+            t5 = time.perf_counter()
         for key, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
             times[key].append(dt * 1e3)
         env.step(actions)

@@ -338,26 +338,55 @@ def test_shipped_checkpoint_has_its_metadata_and_plays_on_any_grid(name):
 
 
 def test_numpy_inference_copy_computes_the_torch_network():
-    """The decision path's numpy copy of a network (rearranged weights, im2col convolutions)
-    gives torch's Q-values and argmax, at the small batch it serves and at a large one."""
-    from policies.dddql.inference import SMALL_BATCH, DecisionNet, NumpyQNet
+    """The decision path's numpy copy of a network (rearranged weights, im2col convolutions,
+    folded dueling head) gives torch's Q-values and argmax, at the small batch it serves and
+    at a large one, alone and stacked with another team's network."""
+    from policies.dddql.inference import SMALL_BATCH, DecisionNet, NumpyQNets
 
     torch.manual_seed(0)
-    net = DuelingQNet().eval()
+    nets = [DuelingQNet().eval(), DuelingQNet().eval()]
     with torch.no_grad():  # larger weights than the default init, so Q spreads out
-        for p in net.parameters():
+        for p in (p for net in nets for p in net.parameters()):
             p.mul_(3.0)
     rng = np.random.default_rng(1)
     for batch in (1, 2, SMALL_BATCH, 3 * SMALL_BATCH):
-        views = rng.integers(0, 256, (batch, 18, WINDOW, WINDOW), dtype=np.uint8)
-        scalars = rng.random((batch, 4), dtype=np.float32)
+        views = rng.integers(0, 256, (2, batch, 18, WINDOW, WINDOW), dtype=np.uint8)
+        scalars = rng.random((2, batch, 4), dtype=np.float32)
         with torch.inference_mode():
-            expected = net(torch.from_numpy(views), torch.from_numpy(scalars)).numpy()
-        for q_function in (NumpyQNet(net), DecisionNet(net)):
-            got = q_function(views, scalars)
-            assert got.shape == (batch, 8) and got.dtype == np.float32
+            expected = np.stack([net(torch.from_numpy(v), torch.from_numpy(s)).numpy()
+                                 for net, v, s in zip(nets, views, scalars, strict=True)])
+        candidates = [NumpyQNets(nets)(views, scalars)]
+        candidates += [np.stack([NumpyQNets([net])(v[None], s[None])[0] for net, v, s
+                                 in zip(nets, views, scalars, strict=True)])]
+        candidates += [np.stack([DecisionNet(net)(v, s) for net, v, s
+                                 in zip(nets, views, scalars, strict=True)])]
+        for got in candidates:
+            assert got.shape == (2, batch, 8) and got.dtype == np.float32
             np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
-            assert (got.argmax(axis=1) == expected.argmax(axis=1)).all()
+            assert (got.argmax(axis=2) == expected.argmax(axis=2)).all()
+    with pytest.raises(ValueError, match="same shape"):
+        NumpyQNets([DuelingQNet(), DuelingQNet(hidden=128)])
+
+
+def test_fleet_decision_gives_every_agent_its_team_networks_q_values(scenario_a):
+    """The stacked decision pass (equal teams, few rows) and the team-by-team one agree with
+    each team's torch network, for the usual fleet, an uneven one and many episodes."""
+    from policies.dddql.inference import FleetDecision, team_q_values, torch_q
+
+    torch.manual_seed(2)
+    networks = {"scout": DuelingQNet().eval(), "cleaner": DuelingQNet().eval()}
+    decision = FleetDecision(networks)
+    reference = {name: torch_q(net) for name, net in networks.items()}
+    for (scouts, cleaners), n_envs in (((2, 2), 1), ((2, 2), 20), ((1, 3), 2), ((0, 2), 1)):
+        world = WorldConfig(n_scouts=scouts, n_cleaners=cleaners)
+        env = CleanupEnv(scenario_a, world, n_envs=n_envs)
+        env.reset(np.arange(n_envs))
+        features = build_features(env.state, 150, with_valid=False)
+        team = env.fleet.team
+        got = decision(features, team)
+        expected = team_q_values(reference, features, team)
+        assert got.shape == (n_envs, scouts + cleaners, 8)
+        np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
 
 
 def test_learning_rate_decays_linearly_after_its_start_and_reaches_the_end_value(tmp_path):

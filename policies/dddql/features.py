@@ -26,7 +26,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from sim import CLEANER, FleetState
+from sim import CLEANER, FleetState, Grid
 from sim.moves import other_agents
 from sim.observation import CLEANER_MARK, SCOUT_MARK, trail_values
 
@@ -51,32 +51,31 @@ class Features:
     valid: np.ndarray | None
 
 
-# (S, W) window-cell box starts relative to the centre, and each scale's side, per scale
-_OFFSETS = np.stack([(np.arange(WINDOW) - WINDOW // 2) * s - s // 2 for s in SCALES])
-_SIDE = np.array(SCALES)[:, None]
+# (S, W + 1) window-cell box edges relative to the centre, per scale: the boxes of a scale tile
+# a row of the window, so box j spans [edge j, edge j + 1)
+_EDGES = np.stack([(np.arange(WINDOW + 1) - WINDOW // 2) * s - s // 2 for s in SCALES])
 _AREA32 = np.array([s * s for s in SCALES], np.float32)[:, None, None, None]  # (S, 1, 1, 1)
 
 
 @dataclass
 class Bounds:
-    """Every agent's window-cell boxes: (lo, hi) row edges and (lo, hi) column edges, each
-    (E, N, S, WINDOW), clipped to the grid (computed once per build, used by every channel)."""
+    """Every agent's window-cell box edges along rows and columns, each (E, N, S, WINDOW + 1)
+    and clipped to the grid (computed once per build, used by every channel)."""
 
-    rows: tuple[np.ndarray, np.ndarray]
-    cols: tuple[np.ndarray, np.ndarray]
+    rows: np.ndarray
+    cols: np.ndarray
 
     @classmethod
     def of(cls, state: FleetState) -> Bounds:
         h, w = state.grid.shape
         rows, cols = np.divmod(state.positions, w)
-        return cls(_box_bounds(rows, h), _box_bounds(cols, w))
+        return cls(_box_edges(rows, h), _box_edges(cols, w))
 
 
-def _box_bounds(centre: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """(E, N) centre coordinate -> (E, N, S, WINDOW) [lo, hi) box edges along one axis, clipped."""
-    lo = centre[..., None, None] + _OFFSETS
+def _box_edges(centre: np.ndarray, size: int) -> np.ndarray:
+    """(E, N) centre coordinate -> (E, N, S, WINDOW + 1) box edges along one axis, clipped."""
     # minimum/maximum: np.clip's wrapper costs more than the work on arrays this small
-    return np.minimum(np.maximum(lo, 0), size), np.minimum(np.maximum(lo + _SIDE, 0), size)
+    return np.minimum(np.maximum(centre[..., None, None] + _EDGES, 0), size)
 
 
 def _summed_area(planes: np.ndarray) -> np.ndarray:
@@ -105,19 +104,19 @@ def _shared_views(state: FleetState, bounds: Bounds) -> np.ndarray:
     """(E, N, 3 scales, 6 channels, W, W) with the box averages of channels 0-3 filled in
     (channels 4 and 5, the sparse per-agent ones, are left for the caller)."""
     h, w = state.grid.shape
-    n_envs, n_agents = bounds.rows[0].shape[:2]
+    n_envs, n_agents = bounds.rows.shape[:2]
     # Integer-valued planes keep the float32 tables exact; the per-plane scale comes after.
     planes, scale_of = _integer_planes(state)
     flat = _summed_area(planes).reshape(-1)
     # flat index of (env, plane, row, col) = ((env*4 + plane)*(h+1) + row)*(w+1) + col
     plane = ((np.arange(n_envs)[:, None] * 4 + np.arange(4)) * (h + 1) * (w + 1))
     plane = plane[:, None, None, :, None, None]  # (E, 1, 1, 4, 1, 1)
-    (r0, r1), (c0, c1) = bounds.rows, bounds.cols  # (E, N, S, W)
-    r0, r1 = r0[:, :, :, None, :, None] * (w + 1), r1[:, :, :, None, :, None] * (w + 1)
-    c0, c1 = c0[:, :, :, None, None, :], c1[:, :, :, None, None, :]
-    total = flat.take(plane + r1 + c1) - flat.take(plane + r0 + c1)
-    total -= flat.take(plane + r1 + c0)
-    total += flat.take(plane + r0 + c0)
+    # the table at every pair of box edges (W + 1)^2, then each box from its four corners
+    at_edges = flat.take(plane + bounds.rows[:, :, :, None, :, None] * (w + 1)
+                         + bounds.cols[:, :, :, None, None, :])
+    total = at_edges[..., 1:, 1:] - at_edges[..., :-1, 1:]
+    total -= at_edges[..., 1:, :-1]
+    total += at_edges[..., :-1, :-1]
     views = np.empty((n_envs, n_agents, len(SCALES), N_BASE_CHANNELS, WINDOW, WINDOW), np.float32)
     views[:, :, :, :4] = total * (scale_of[:, None, None, :, None, None] / _AREA32)
     return views
@@ -128,7 +127,7 @@ def _integer_planes(state: FleetState) -> tuple[np.ndarray, np.ndarray]:
     belief, grid = state.belief, state.grid
     n = grid.n_cells
     planes = np.empty((belief.n_envs, 4, n), np.float32)
-    planes[:, 0] = 2 * grid.mask_flat - belief.coverage[:, :n]  # 2*(M - 0.5U)
+    np.subtract(_twice_mask(grid), belief.coverage[:, :n], out=planes[:, 0])  # 2*(M - 0.5U)
     scale = np.empty((belief.n_envs, 4), np.float32)
     scale[:, 0] = 0.5
     for lag in range(3):
@@ -138,12 +137,17 @@ def _integer_planes(state: FleetState) -> tuple[np.ndarray, np.ndarray]:
     return planes.reshape(belief.n_envs, 4, *grid.shape), scale
 
 
+@lru_cache(maxsize=8)
+def _twice_mask(grid: Grid) -> np.ndarray:
+    """(H*W,) float32 2*M of a grid."""
+    return 2 * grid.mask_flat.astype(np.float32)
+
+
 def _point_views(bounds: Bounds, pr: np.ndarray, pc: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Box averages of sparse points: points (E, N, K, P) of K channels around each agent
     -> (E, N, 3, K, W, W)."""
-    (r0, r1), (c0, c1) = bounds.rows, bounds.cols  # (E, N, S, W)
-    r0, r1 = r0[:, :, :, None, None, :], r1[:, :, :, None, None, :]
-    c0, c1 = c0[:, :, :, None, None, :], c1[:, :, :, None, None, :]
+    rows, cols = bounds.rows[:, :, :, None, None, :], bounds.cols[:, :, :, None, None, :]
+    r0, r1, c0, c1 = rows[..., :-1], rows[..., 1:], cols[..., :-1], cols[..., 1:]
     pr, pc = pr[:, :, None, :, :, None], pc[:, :, None, :, :, None]  # (E, N, 1, K, P, 1)
     in_row = (pr >= r0) & (pr < r1)  # (E, N, S, K, P, W)
     in_col = (pc >= c0) & (pc < c1)
@@ -201,17 +205,20 @@ def n_scalars(scalar_set: str) -> int:
     return SCALAR_SETS[scalar_set]
 
 
-def scalar_features(state: FleetState, episode_length: int) -> np.ndarray:
-    """(E, N, 4): time left share, covered share, known items / 100, peak model count / 10."""
+def scalar_features(state: FleetState, episode_length: int, out: np.ndarray | None = None) -> np.ndarray:
+    """(E, N, 4): time left share, covered share, known items / 100, peak model count / 10
+    (written into ``out`` if given, which may have more scalars after these)."""
     belief = state.belief
     model = belief.model[:, :-1]
-    per_env = np.stack([
-        1.0 - state.step / episode_length,
-        belief.covered_fraction,
-        model.sum(axis=1) / 100.0,
-        model.max(axis=1) / 10.0,
-    ], axis=1).astype(np.float32)
-    return np.repeat(per_env[:, None, :], state.fleet.n, axis=1)
+    per_env = np.empty((belief.n_envs, N_SCALARS))
+    per_env[:, 0] = 1.0 - state.step / episode_length
+    per_env[:, 1] = belief.covered_fraction
+    per_env[:, 2] = model.sum(axis=1) / 100.0
+    per_env[:, 3] = model.max(axis=1) / 10.0
+    if out is None:
+        out = np.empty((belief.n_envs, state.fleet.n, N_SCALARS), np.float32)
+    out[:, :, :N_SCALARS] = per_env[:, None, :]
+    return out
 
 
 def move_hints(state: FleetState, sailing: bool = False) -> np.ndarray:
@@ -269,8 +276,7 @@ def build_features(
     e, n = views.shape[:2]
     quantised = _quantise(views.reshape(e, n, N_CHANNELS, WINDOW, WINDOW))
     valid = valid_moves(state) if with_valid else None
-    scalars = scalar_features(state, episode_length)
-    if n_scalars(scalar_set) > N_SCALARS:
-        hints = move_hints(state, sailing=HINT_SETS[scalar_set] == "sailing")
-        scalars = np.concatenate([scalars, hints], axis=2)
+    scalars = scalar_features(state, episode_length, np.empty((e, n, n_scalars(scalar_set)), np.float32))
+    if scalars.shape[2] > N_SCALARS:
+        scalars[:, :, N_SCALARS:] = move_hints(state, sailing=HINT_SETS[scalar_set] == "sailing")
     return Features(quantised, scalars, valid)

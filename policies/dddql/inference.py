@@ -20,8 +20,12 @@ from functools import lru_cache
 
 import numpy as np
 import torch
+from threadpoolctl import ThreadpoolController
 
-from .features import N_CHANNELS, WINDOW
+from sim import CLEANER, SCOUT
+
+from .checkpoint import TEAMS
+from .features import N_CHANNELS, WINDOW, Features
 from .network import DuelingQNet
 
 KERNEL, STRIDE, PAD = 3, 2, 1
@@ -29,6 +33,8 @@ SMALL_BATCH = 32  # rows (agents x episodes) up to which a decision runs the num
 
 # (views (B, 18, 15, 15) uint8, scalars (B, 4) float32) -> (B, 8) Q-values
 QFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
+# (features of E episodes, (N,) team of each agent) -> (E, N, 8) Q-values of every agent
+FleetQFunction = Callable[[Features, np.ndarray], np.ndarray]
 
 
 def _numpy(tensor: torch.Tensor) -> np.ndarray:
@@ -42,7 +48,7 @@ def _out_side(side: int) -> int:
 @lru_cache(maxsize=8)
 def _patch_index(side: int, channels: int, channels_last: bool) -> np.ndarray:
     """(positions, taps) flat indices into one zero-padded sample, in the tap order of
-    :meth:`NumpyQNet` weights: channel-major (c, kh, kw) for a channels-first sample, (kh, kw,
+    :class:`NumpyQNets` weights: channel-major (c, kh, kw) for a channels-first sample, (kh, kw,
     c) for a channels-last one."""
     padded, out = side + 2 * PAD, _out_side(side)
     rows = np.arange(out)[:, None] * STRIDE + np.arange(KERNEL)[None, :]  # (out, k)
@@ -55,54 +61,71 @@ def _patch_index(side: int, channels: int, channels_last: bool) -> np.ndarray:
     return (np.arange(channels)[None, :, None] * plane + spatial[:, None, :]).reshape(out * out, -1)
 
 
-class NumpyQNet:
-    """Q(s, .) of one :class:`DuelingQNet`, evaluated with numpy (same inputs and outputs)."""
+class NumpyQNets:
+    """Q(s, .) of T :class:`DuelingQNet` of one shape side by side (a fleet's team networks),
+    evaluated with numpy: each layer is one stacked product for all T, so a fleet decision
+    pays each layer's call overheads once rather than once per team."""
 
-    def __init__(self, net: DuelingQNet):
-        conv1, conv2, mix = net.trunk[0], net.trunk[2], net.mix[0]
-        channels = conv1.out_channels
-        self.channels = channels
-        # conv1 reads uint8 / 255: the scale goes into its weights
-        self.w1 = (_numpy(conv1.weight).reshape(channels, -1) / np.float32(255.0)).T.copy()
-        self.b1 = _numpy(conv1.bias)
-        # conv2 reads conv1's output channels-last: taps ordered (kh, kw, c)
-        self.w2 = _numpy(conv2.weight).transpose(0, 2, 3, 1).reshape(channels, -1).T.copy()
-        self.b2 = _numpy(conv2.bias)
-        # torch flattens conv2's output channel-major (c, y, x); ours is (y, x, c)
-        side2 = _out_side(_out_side(WINDOW))
-        mix_w = _numpy(mix.weight)  # (hidden, C * side2^2 + scalars)
-        n_conv = channels * side2 * side2
-        conv_part = mix_w[:, :n_conv].reshape(-1, channels, side2, side2).transpose(0, 2, 3, 1)
-        self.w_mix_conv = conv_part.reshape(mix_w.shape[0], -1).T.copy()
-        self.w_mix_scalars = mix_w[:, n_conv:].T.copy()
-        self.b_mix = _numpy(mix.bias)
-        # Q = V + A - mean(A) is linear in the hidden layer: one (hidden, 8) product gives it
-        value_w, advantage_w = _numpy(net.value.weight), _numpy(net.advantage.weight)
-        value_b, advantage_b = _numpy(net.value.bias), _numpy(net.advantage.bias)
-        self.w_q = (value_w + advantage_w - advantage_w.mean(axis=0)).T.copy()  # (hidden, 8)
-        self.b_q = value_b + advantage_b - advantage_b.mean()
+    def __init__(self, nets: list[DuelingQNet]):
+        layers = [_numpy_layers(net) for net in nets]
+        if len({tuple(w.shape for w in layer.values()) for layer in layers}) != 1:
+            raise ValueError("networks stacked for one numpy pass must have the same shape")
+        for key in layers[0]:  # (T, ...) per weight; biases (T, 1, units) broadcast over rows
+            stacked = np.stack([layer[key] for layer in layers])
+            setattr(self, key, stacked[:, None] if key.startswith("b") else stacked)
+        self.channels = self.w1.shape[2]
         self.index1 = _patch_index(WINDOW, N_CHANNELS, channels_last=False)
-        self.index2 = _patch_index(_out_side(WINDOW), channels, channels_last=True)
+        self.index2 = _patch_index(_out_side(WINDOW), self.channels, channels_last=True)
 
     def __call__(self, views: np.ndarray, scalars: np.ndarray) -> np.ndarray:
-        """(B, 18, 15, 15) uint8 views and (B, 4) scalars -> (B, 8) float32 Q-values."""
-        batch = views.shape[0]
-        x = _padded(views, channels_last=False)  # (B, C*(W+2)^2) uint8
-        h1 = np.take(x, self.index1, axis=1).astype(np.float32) @ self.w1  # (B, 64, 32)
+        """(T, B, 18, 15, 15) uint8 views and (T, B, n_scalars) scalars, network t's rows at
+        t -> (T, B, 8) float32 Q-values."""
+        teams, batch = views.shape[:2]
+        rows = teams * batch
+        x = _padded(views.reshape(rows, *views.shape[2:]), channels_last=False)
+        patches = np.take(x, self.index1, axis=1).astype(np.float32)  # (T*B, 64, taps)
+        h1 = patches.reshape(teams, -1, patches.shape[2]) @ self.w1  # (T, B*64, C)
         h1 += self.b1
         np.maximum(h1, 0.0, out=h1)
         side1 = _out_side(WINDOW)
-        h1 = _padded(h1.reshape(batch, side1, side1, self.channels), channels_last=True)
-        h2 = np.take(h1, self.index2, axis=1) @ self.w2  # (B, 16, 32)
+        h1 = _padded(h1.reshape(rows, side1, side1, self.channels), channels_last=True)
+        patches = np.take(h1, self.index2, axis=1)  # (T*B, 16, taps)
+        h2 = patches.reshape(teams, -1, patches.shape[2]) @ self.w2  # (T, B*16, C)
         h2 += self.b2
         np.maximum(h2, 0.0, out=h2)
-        hidden = h2.reshape(batch, -1) @ self.w_mix_conv
+        hidden = h2.reshape(teams, batch, -1) @ self.w_mix_conv
         hidden += scalars.astype(np.float32, copy=False) @ self.w_mix_scalars
         hidden += self.b_mix
         np.maximum(hidden, 0.0, out=hidden)
         q = hidden @ self.w_q
         q += self.b_q
         return q
+
+
+def _numpy_layers(net: DuelingQNet) -> dict[str, np.ndarray]:
+    """One network's weights rearranged for :class:`NumpyQNets`: products take rows on the
+    left, conv1 reads uint8 (its 1/255 goes into the weights), conv2 reads channels-last."""
+    conv1, conv2, mix = net.trunk[0], net.trunk[2], net.mix[0]
+    channels = conv1.out_channels
+    side2 = _out_side(_out_side(WINDOW))
+    mix_w = _numpy(mix.weight)  # (hidden, C * side2^2 + scalars)
+    n_conv = channels * side2 * side2
+    # torch flattens conv2's output channel-major (c, y, x); ours is (y, x, c)
+    conv_part = mix_w[:, :n_conv].reshape(-1, channels, side2, side2).transpose(0, 2, 3, 1)
+    # Q = V + A - mean(A) is linear in the hidden layer: one (hidden, 8) product gives it
+    value_w, advantage_w = _numpy(net.value.weight), _numpy(net.advantage.weight)
+    value_b, advantage_b = _numpy(net.value.bias), _numpy(net.advantage.bias)
+    return {
+        "w1": (_numpy(conv1.weight).reshape(channels, -1) / np.float32(255.0)).T.copy(),
+        "b1": _numpy(conv1.bias),
+        "w2": _numpy(conv2.weight).transpose(0, 2, 3, 1).reshape(channels, -1).T.copy(),
+        "b2": _numpy(conv2.bias),
+        "w_mix_conv": conv_part.reshape(mix_w.shape[0], -1).T.copy(),
+        "w_mix_scalars": mix_w[:, n_conv:].T.copy(),
+        "b_mix": _numpy(mix.bias),
+        "w_q": (value_w + advantage_w - advantage_w.mean(axis=0)).T.copy(),  # (hidden, 8)
+        "b_q": value_b + advantage_b - advantage_b.mean(),
+    }
 
 
 def _padded(x: np.ndarray, channels_last: bool) -> np.ndarray:
@@ -123,12 +146,85 @@ class DecisionNet:
     thread for large batches. Both compute the same float32 function up to summation order."""
 
     def __init__(self, net: DuelingQNet):
-        self.small = NumpyQNet(net)
+        self.small = NumpyQNets([net])
         self.large = torch_q(net.eval(), one_thread=True)
 
     def __call__(self, views: np.ndarray, scalars: np.ndarray) -> np.ndarray:
         """(B, 18, 15, 15) uint8 views and (B, 4) scalars -> (B, 8) Q-values."""
-        return (self.small if len(views) <= SMALL_BATCH else self.large)(views, scalars)
+        if len(views) > SMALL_BATCH:
+            return self.large(views, scalars)
+        return self.small(views[None], scalars[None])[0]
+
+
+TEAM_ID = {"scout": SCOUT, "cleaner": CLEANER}
+
+
+def team_q_values(
+    q_functions: dict[str, QFunction], features: Features, team: np.ndarray
+) -> np.ndarray:
+    """(E, N, 8) Q-values of every agent from its team's network."""
+    n_envs, n_agents = features.views.shape[:2]
+    q = np.zeros((n_envs, n_agents, 8), np.float32)
+    for name, agents in team_members(team):
+        if name not in q_functions:
+            continue
+        views = features.views[:, agents].reshape(-1, *features.views.shape[2:])
+        scalars = features.scalars[:, agents].reshape(-1, features.scalars.shape[2])
+        q[:, agents] = q_functions[name](views, scalars).reshape(n_envs, -1, 8)
+    return q
+
+
+def team_members(team: np.ndarray) -> list[tuple[str, slice | np.ndarray]]:
+    """Each team present in the fleet with its agents: a slice where they are contiguous (the
+    usual fleet order), so that selecting them copies nothing."""
+    return _team_members(tuple(int(t) for t in team))
+
+
+@lru_cache(maxsize=64)
+def _team_members(team: tuple[int, ...]) -> list[tuple[str, slice | np.ndarray]]:
+    team = np.array(team)
+    members = []
+    for name in TEAMS:
+        agents = np.flatnonzero(team == TEAM_ID[name])
+        if len(agents) == 0:
+            continue
+        contiguous = agents[-1] - agents[0] + 1 == len(agents)
+        members.append((name, slice(int(agents[0]), int(agents[-1]) + 1) if contiguous else agents))
+    return members
+
+
+class FleetDecision:
+    """Every agent's Q-values for a decision, from the team networks. A fleet's few agents with
+    equal team sizes go through both networks in one stacked numpy pass; anything else (large
+    batches, uneven teams) goes team by team through :class:`DecisionNet`."""
+
+    def __init__(self, networks: dict[str, DuelingQNet]):
+        self.per_team = {team: DecisionNet(net) for team, net in networks.items()}
+        self.teams = [team for team in TEAMS if team in networks]
+        shapes = {tuple(p.shape for p in networks[team].parameters()) for team in self.teams}
+        self.stacked = NumpyQNets([networks[team] for team in self.teams]) if len(shapes) == 1 else None
+
+    def __call__(self, features: Features, team: np.ndarray) -> np.ndarray:
+        """(E, N, 8) Q-values of every agent from its team's network."""
+        members = team_members(team)
+        n_envs = features.views.shape[0]
+        sizes = {_count(agents, len(team)) for _, agents in members}
+        if (self.stacked is None or [name for name, _ in members] != self.teams
+                or len(sizes) != 1 or n_envs * sizes.pop() > SMALL_BATCH):
+            return team_q_values(self.per_team, features, team)
+        views = np.stack([features.views[:, agents] for _, agents in members])  # (T, E, n, ...)
+        scalars = np.stack([features.scalars[:, agents] for _, agents in members])
+        teams, rows = len(members), n_envs * views.shape[2]
+        q_teams = self.stacked(views.reshape(teams, rows, *views.shape[3:]),
+                               scalars.reshape(teams, rows, -1))
+        q = np.empty((n_envs, len(team), 8), np.float32)
+        for (_, agents), q_team in zip(members, q_teams, strict=True):
+            q[:, agents] = q_team.reshape(n_envs, -1, 8)
+        return q
+
+
+def _count(agents: slice | np.ndarray, n_agents: int) -> int:
+    return len(range(n_agents)[agents]) if isinstance(agents, slice) else len(agents)
 
 
 def torch_q(net: torch.nn.Module, one_thread: bool = False) -> QFunction:
@@ -140,6 +236,18 @@ def torch_q(net: torch.nn.Module, one_thread: bool = False) -> QFunction:
             return net(torch.from_numpy(views), torch.from_numpy(scalars)).numpy()
 
     return q
+
+
+@lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    return ThreadpoolController()  # inspects the loaded libraries once (milliseconds)
+
+
+def one_blas_thread() -> contextlib.AbstractContextManager:
+    """numpy's BLAS on one thread (about 10 us to enter and leave): OpenBLAS splits even a
+    fleet decision's small products over both cores, and next to another busy process the
+    decision took 1.13 ms that way against 1.02 ms on one thread."""
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 @contextlib.contextmanager

@@ -34,9 +34,9 @@ from sim.moves import pick_best, pick_random
 from ..greedy import GreedyPolicy
 from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint, save_checkpoint
 from .features import Features, build_features, n_scalars
-from .inference import torch_q
+from .inference import TEAM_ID, team_q_values, torch_q
 from .network import DuelingQNet, masked_argmax
-from .policy import TEAM_ID, DDDQLPolicy, team_q_values
+from .policy import DDDQLPolicy
 from .replay import PrioritizedReplay, features_rows
 
 VALIDATION_SEED0 = 5 * 10**16
