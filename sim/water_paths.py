@@ -52,20 +52,25 @@ def flagged_path_distance(
     table: np.ndarray, index: np.ndarray, flags: np.ndarray, query: np.ndarray
 ) -> np.ndarray:
     """(E, Q) path length from each query cell to the nearest flagged water cell of its
-    episode; 0 where the episode flags no water cell, inf where none is reachable.
+    episode; 0 where the episode flags nothing, inf where no flagged cell can be reached
+    (cut off, or on land).
 
     Args:
         table, index: :func:`water_path_table` and :func:`water_index` of the grid.
         flags: (E, n) bool over flat cells (columns past the grid are ignored).
         query: (E, Q) flat water cells.
     """
-    flagged = flags[:, : len(index) - 1] & (index[:-1] >= 0)
-    cells, counts = flagged_cells(flagged)
+    n_cells = len(index) - 1
+    if flags.shape[0] == 1:  # one episode (a field decision): skip the padding bookkeeping
+        cells = np.flatnonzero(flags[0, :n_cells])[None]
+        counts = np.array([cells.shape[1]])
+    else:
+        cells, counts = flagged_cells(flags[:, :n_cells])
     if cells.shape[1] == 0:
         return np.zeros(query.shape, np.float32)
-    rows = index[query][:, :, None]  # (E, Q, 1)
-    columns = index[cells][:, None, :]  # (E, 1, L); padding (-1) reads the sentinel: masked
-    lengths = table[rows, columns]
-    lengths = np.where(columns >= 0, lengths, np.inf).min(axis=2).astype(np.float32)
-    lengths[counts == 0] = 0.0
-    return lengths
+    columns = index[cells][:, None, :]  # (E, 1, L); land and padding (-1) are masked below
+    flat = index[query][:, :, None] * table.shape[1] + columns
+    lengths = table.reshape(-1).take(flat, mode="clip")
+    nearest = np.min(lengths, axis=2, where=columns >= 0, initial=np.inf).astype(np.float32)
+    nearest[counts == 0] = 0.0
+    return nearest

@@ -63,6 +63,10 @@ def test_sailing_distance_goes_round_the_pier_and_is_inf_where_cut_off():
     got = flagged_path_distance(table, index, flags, query)
     assert got[0, 0] == pytest.approx(6 + 2 * np.sqrt(2), rel=1e-3) and np.isinf(got[0, 1])
     assert (got[1] == 0).all()
+    np.testing.assert_array_equal(flagged_path_distance(table, index, flags[:1], query[:1]), got[:1])
+    on_land = np.zeros((1, grid.n_cells + 1), bool)
+    on_land[0, 2] = True  # a known item on land is unreachable, not "nothing known"
+    assert np.isinf(flagged_path_distance(table, index, on_land, query[:1])).all()
 
 
 def test_move_directions_follow_spec_angles():
