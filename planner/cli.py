@@ -397,7 +397,8 @@ def _train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr-decay-start", type=float, default=defaults.lr_decay_start,
                         help="fraction of the budget where the linear lr decay starts (0)")
     parser.add_argument("--scalar-set", choices=sorted(SCALAR_SETS), default=defaults.scalar_set,
-                        help="network scalars: base (4), move-hints (+ d(p) now and per move) or path-hints (the same on sailing distance)")
+                        help="network scalars: base (4), move-hints (+ d(p) now and per move), path-hints (the same on "
+                             "sailing distance) or explore-hints (path hints + sailing distance to uncovered water)")
     parser.add_argument("--no-replay-save", action="store_true",
                         help="do not write the replay with checkpoints (resume refills it)")
     add_world_arguments(parser)

@@ -58,6 +58,9 @@ class SharedBelief:
         self.trail = np.full((n_envs, fleet.n, trail_length), -1, np.int64)
         self._water = np.append(grid.mask_flat, False)
         self._disc_table = self._agent_disc_table()
+        # (n_water, 8) the water cells beside each water cell, the sentinel column where none
+        beside = grid.move_table(1)[grid.water_flat]
+        self._water_neighbours = np.where(beside >= 0, beside, n)
 
     def _agent_disc_table(self) -> np.ndarray:
         tables = [self.grid.disc_table(r) for r in self.fleet.radius]
@@ -91,6 +94,20 @@ class SharedBelief:
         """(E, Q) sailing distance from flat water cells to the nearest known trash (0 while
         nothing is known, inf where none can be reached)."""
         return flagged_path_distance(*self.grid.water_paths, self.model > 0, cells)
+
+    def unexplored_path_distance(self, cells: np.ndarray) -> np.ndarray:
+        """(E, Q) sailing distance from flat water cells to the nearest uncovered water cell
+        (0 on one, and where all water is covered; inf where none can be reached)."""
+        grid = self.grid
+        # the nearest uncovered cell by water is always one beside a covered cell (the first
+        # uncovered cell on the way there), so the search needs only that frontier
+        beside_covered = self.coverage[:, self._water_neighbours].any(axis=2)  # (E, n_water)
+        frontier = np.zeros_like(self.coverage)
+        frontier[:, grid.water_flat] = beside_covered & ~self.coverage[:, grid.water_flat]
+        distance = flagged_path_distance(*grid.water_paths, frontier, cells)
+        rows = (np.arange(self.n_envs) * (grid.n_cells + 1))[:, None]
+        distance[~self.coverage.reshape(-1).take(rows + cells)] = 0.0
+        return distance
 
     def discs(self, agent_cells: np.ndarray) -> np.ndarray:
         """(E, N) flat agent cells -> (E, N, D) flat disc cells, sentinel padded."""

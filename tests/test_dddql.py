@@ -203,9 +203,10 @@ def sailing_distances(grid, sources: np.ndarray) -> np.ndarray:
     return dist
 
 
-def test_path_hints_give_the_sailing_distance_to_known_trash_now_and_per_move(scenario_b):
-    """The path-hints scalars against a plain Dijkstra from the known items; Scenario B's
-    piers make it differ from the land-blind move hints."""
+def test_path_and_explore_hints_give_sailing_distances_now_and_per_move(scenario_b):
+    """The path-hints scalars against a plain Dijkstra from the known items, and the
+    explore-hints ones (path hints, then the same to the nearest uncovered water) against one
+    from every uncovered water cell; Scenario B's piers make them differ from move hints."""
     env = CleanupEnv(scenario_b, n_envs=2)
     env.reset([31, 32])
     rng = np.random.default_rng(3)
@@ -214,22 +215,29 @@ def test_path_hints_give_the_sailing_distance_to_known_trash_now_and_per_move(sc
         env.step(env.state.decide(lambda _a, allowed, _t: pick_random(allowed, rng)))
         if step % 4:
             continue
-        features = build_features(env.state, 150, scalar_set="path-hints")
+        features = build_features(env.state, 150, scalar_set="explore-hints")
+        assert features.scalars.shape == (2, 4, SCALAR_SETS["explore-hints"])
+        path = build_features(env.state, 150, scalar_set="path-hints").scalars
+        np.testing.assert_array_equal(features.scalars[..., :13], path)
         land_blind = build_features(env.state, 150, scalar_set="move-hints").scalars
         for e in range(2):
-            known = np.flatnonzero(env.state.belief.model[e, :-1] > 0)
-            d = sailing_distances(scenario_b, known) if known.size else np.zeros(scenario_b.n_cells)
-            for agent in range(4):
-                here = env.positions[e, agent]
-                hints = features.scalars[e, agent, 4:]
-                assert hints[0] == pytest.approx(min(d[here] / 50.0, 1.0), rel=2e-3, abs=1e-6)
-                targets = env.state.moves.targets(agent, env.positions[e:e + 1, agent])[0]
-                for move, target in enumerate(targets):
-                    expected = 0.0 if target < 0 else (d[target] - d[here]) / 2.0
-                    assert hints[1 + move] == pytest.approx(expected, abs=0.06)  # float16 table
-                    checked += known.size > 0 and target >= 0
-                differs += not np.allclose(hints, land_blind[e, agent, 4:], atol=0.06)
-    assert checked > 150 and differs > 0
+            belief = env.state.belief
+            known = np.flatnonzero(belief.model[e, :-1] > 0)
+            uncovered = np.flatnonzero(scenario_b.mask_flat & ~belief.coverage[e, :-1])
+            for sources, first in ((known, 4), (uncovered, 13)):
+                d = sailing_distances(scenario_b, sources) if sources.size else np.zeros(scenario_b.n_cells)
+                for agent in range(4):
+                    here = env.positions[e, agent]
+                    hints = features.scalars[e, agent, first:first + 9]
+                    assert hints[0] == pytest.approx(min(d[here] / 50.0, 1.0), rel=2e-3, abs=1e-6)
+                    targets = env.state.moves.targets(agent, env.positions[e:e + 1, agent])[0]
+                    for move, target in enumerate(targets):
+                        expected = 0.0 if target < 0 else (d[target] - d[here]) / 2.0
+                        assert hints[1 + move] == pytest.approx(expected, abs=0.06)  # float16 table
+                        checked += sources.size > 0 and target >= 0
+                    if first == 4:
+                        differs += not np.allclose(hints, land_blind[e, agent, 4:], atol=0.06)
+    assert checked > 300 and differs > 0
 
 
 def test_policy_only_takes_allowed_moves_even_when_q_prefers_invalid_ones(scenario_b):

@@ -11,12 +11,14 @@ step) and, for the sparse per-agent channels (trail, other vehicles), straight f
 lists. Features are stored as uint8 of sqrt(average) (sqrt keeps small far-field averages
 distinguishable after quantisation); the network reads value / 255.
 
-Scalars come in three sets: ``base`` (4: time left, covered share, known items, peak count),
-``move-hints`` (13: those plus d(p), the distance to the nearest known trash that the reward
-charges, now and its change under each of the 8 moves) and ``path-hints`` (13: the same on
-the sailing distance over water, which does not point across a pier). The hints exist because
-a few items 20 cells away are faint in the 9 x 9-averaged far view, and cleaners that lose
-them wander.
+Scalars come in sets (SET_HINTS): ``base`` (4: time left, covered share, known items, peak
+count), ``move-hints`` (13: those plus d(p), the distance to the nearest known trash that the
+reward charges, now and its change under each of the 8 moves), ``path-hints`` (13: the same
+on the sailing distance over water, which does not point across a pier) and ``explore-hints``
+(22: path hints, then the same for the nearest uncovered water). The hints exist because a
+few items 20 cells away are faint in the 9 x 9-averaged far view, and cleaners that lose them
+wander; the exploration ones because Scenario B's worst episodes end with the trash still in
+the last uncovered tenth of the water.
 """
 
 from __future__ import annotations
@@ -35,8 +37,16 @@ SCALES = (1, 3, 9)
 N_BASE_CHANNELS = 6
 N_CHANNELS = N_BASE_CHANNELS * len(SCALES)
 N_SCALARS = 4  # the base set
-SCALAR_SETS = {"base": N_SCALARS, "move-hints": N_SCALARS + 1 + 8, "path-hints": N_SCALARS + 1 + 8}
-HINT_SETS = {"move-hints": "land-blind", "path-hints": "sailing"}  # which d the hints measure
+# a hint distance -> the SharedBelief method measuring it at flat water cells
+HINT_DISTANCES = {
+    "trash": "known_trash_distance",  # land-blind, as the reward's d(p)
+    "trash-sailing": "known_trash_path_distance",
+    "unexplored-sailing": "unexplored_path_distance",
+}
+# a scalar set -> the distances whose 9 hints follow the base scalars
+SET_HINTS = {"base": (), "move-hints": ("trash",), "path-hints": ("trash-sailing",),
+             "explore-hints": ("trash-sailing", "unexplored-sailing")}
+SCALAR_SETS = {name: N_SCALARS + 9 * len(hints) for name, hints in SET_HINTS.items()}
 MATMUL_SIDE = 256  # summed-area tables by matrix products up to this grid side
 DISTANCE_SCALE = 50.0  # d(p) now is given as min(d / 50, 1): about the far view's reach
 
@@ -221,23 +231,27 @@ def scalar_features(state: FleetState, episode_length: int, out: np.ndarray | No
     return out
 
 
-def move_hints(state: FleetState, sailing: bool = False) -> np.ndarray:
-    """(E, N, 9): min(d(p) / 50, 1) at each agent's cell, then (d(target) - d(p)) / 2 for each
-    of the 8 moves (0 for an invalid move, and everywhere while nothing is known). d is the
-    distance to the nearest known trash: land-blind, as in the reward and Greedy, or with
-    ``sailing`` the shortest way over water (1 and 0 while no known item can be reached)."""
+def move_hints(state: FleetState, distances: tuple[str, ...] = ("trash",)) -> np.ndarray:
+    """(E, N, 9 per distance): for each distance d of HINT_DISTANCES, min(d / 50, 1) at each
+    agent's cell, then (d(target) - d(here)) / 2 for each of the 8 moves (0 for an invalid
+    move, and everywhere while d is 0 or cannot be reached). "trash" is d(p), the land-blind
+    distance to the nearest known trash, as in the reward and Greedy; "-sailing" ones follow
+    the shortest way over water; "unexplored" measures to the nearest uncovered water."""
     positions = state.positions
     n_envs, n_agents = positions.shape
     # here, then the 8 targets (an invalid move asks about the agent's own cell: hint 0)
     query = np.concatenate([positions[..., None], state.moves.targets_or_here(positions)], axis=2)
-    belief = state.belief
-    measure = belief.known_trash_path_distance if sailing else belief.known_trash_distance
-    distance = measure(query.reshape(n_envs, -1)).reshape(n_envs, n_agents, 9).astype(np.float32)
-    hints = np.empty_like(distance)
-    hints[..., 0] = np.minimum(distance[..., 0] / DISTANCE_SCALE, 1.0)
-    hints[..., 1:] = (distance[..., 1:] - distance[..., :1]) / 2.0
-    if sailing:  # unreachable items (inf - inf): as if nothing were known
-        hints[..., 1:] = np.nan_to_num(hints[..., 1:], nan=0.0, posinf=0.0, neginf=0.0)
+    query = query.reshape(n_envs, -1)
+    hints = np.empty((n_envs, n_agents, 9 * len(distances)), np.float32)
+    for k, name in enumerate(distances):
+        measure = getattr(state.belief, HINT_DISTANCES[name])
+        distance = measure(query).reshape(n_envs, n_agents, 9).astype(np.float32, copy=False)
+        part = hints[..., 9 * k: 9 * (k + 1)]
+        part[..., 0] = np.minimum(distance[..., 0] / DISTANCE_SCALE, 1.0)
+        np.subtract(distance[..., 1:], distance[..., :1], out=part[..., 1:])
+        part[..., 1:] /= 2.0
+        if name.endswith("-sailing"):  # unreachable (inf - inf): as if there were nothing
+            np.nan_to_num(part[..., 1:], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
     return hints
 
 
@@ -278,5 +292,5 @@ def build_features(
     valid = valid_moves(state) if with_valid else None
     scalars = scalar_features(state, episode_length, np.empty((e, n, n_scalars(scalar_set)), np.float32))
     if scalars.shape[2] > N_SCALARS:
-        scalars[:, :, N_SCALARS:] = move_hints(state, sailing=HINT_SETS[scalar_set] == "sailing")
+        scalars[:, :, N_SCALARS:] = move_hints(state, SET_HINTS[scalar_set])
     return Features(quantised, scalars, valid)

@@ -1,11 +1,11 @@
 """The dueling Q-network: a small strided CNN over the egocentric multi-scale views.
 
 Input: (B, 18, 15, 15) uint8 views (6 channels x 3 scales, read as value / 255) and (B, 4)
-scalars (13 with the ``move-hints`` or ``path-hints`` set, features.SCALAR_SETS). Two
-stride-2 convolutions take 15x15 to 4x4, a 256-unit layer mixes in the scalars, and the
-dueling head gives Q = V + A - mean(A) over the 8 moves. About 0.2 M parameters and
-0.6 M multiply-adds per agent, against the paper's 37 M parameters; the grid size never
-enters the network, so one trained on one map runs on any other.
+scalars (13 or 22 with the hint sets, features.SCALAR_SETS). Two stride-2 convolutions take
+15x15 to 4x4, a 256-unit layer mixes in the scalars, and the dueling head gives
+Q = V + A - mean(A) over the 8 moves. About 0.2 M parameters and 0.6 M multiply-adds per
+agent, against the paper's 37 M parameters; the grid size never enters the network, so one
+trained on one map runs on any other.
 """
 
 from __future__ import annotations

@@ -82,7 +82,7 @@ class TrainConfig:
     threads: int = 1
     channels: int = 32
     hidden: int = 256
-    scalar_set: str = "base"  # features.SCALAR_SETS: "move-hints"/"path-hints" add d(p) per move
+    scalar_set: str = "base"  # features.SCALAR_SETS: the hint sets add distances per move
     world: dict = field(default_factory=dict)  # WorldConfig overrides
 
     def __post_init__(self) -> None:
