@@ -17,7 +17,7 @@ import numpy as np
 from .config import Fleet
 from .grid import Grid
 from .nearest import flagged_distance
-from .water_paths import flagged_path_distance
+from .water_paths import flagged_path_distance, water_flagged_path_distance
 
 
 @dataclass
@@ -101,12 +101,13 @@ class SharedBelief:
         grid = self.grid
         # the nearest uncovered cell by water is always one beside a covered cell (the first
         # uncovered cell on the way there), so the search needs only that frontier
-        beside_covered = self.coverage[:, self._water_neighbours].any(axis=2)  # (E, n_water)
-        frontier = np.zeros_like(self.coverage)
-        frontier[:, grid.water_flat] = beside_covered & ~self.coverage[:, grid.water_flat]
-        distance = flagged_path_distance(*grid.water_paths, frontier, cells)
         rows = (np.arange(self.n_envs) * (grid.n_cells + 1))[:, None]
-        distance[~self.coverage.reshape(-1).take(rows + cells)] = 0.0
+        flat_coverage = self.coverage.reshape(-1)
+        beside = flat_coverage.take(rows[:, :, None] + self._water_neighbours)  # (E, n_water, 8)
+        beside_covered = beside.view(np.uint64)[..., 0] != 0  # any of the 8 (one word each)
+        frontier = beside_covered & ~flat_coverage.take(rows + grid.water_flat)
+        distance = water_flagged_path_distance(*grid.water_paths, frontier, cells)
+        distance[~flat_coverage.take(rows + cells)] = 0.0
         return distance
 
     def discs(self, agent_cells: np.ndarray) -> np.ndarray:

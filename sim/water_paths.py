@@ -60,16 +60,33 @@ def flagged_path_distance(
         flags: (E, n) bool over flat cells (columns past the grid are ignored).
         query: (E, Q) flat water cells.
     """
-    n_cells = len(index) - 1
+    cells, counts = _flagged(flags[:, : len(index) - 1])
+    return _nearest(table, index[cells], counts, index[query])  # land and padding -> -1
+
+
+def water_flagged_path_distance(
+    table: np.ndarray, index: np.ndarray, water_flags: np.ndarray, query: np.ndarray
+) -> np.ndarray:
+    """:func:`flagged_path_distance` with the flags given over the water cells (E, n_water),
+    in the order of ``Grid.water_flat``."""
+    columns, counts = _flagged(water_flags)
+    return _nearest(table, columns, counts, index[query])
+
+
+def _flagged(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(E, L) flagged columns, -1 padded, and (E,) counts."""
     if flags.shape[0] == 1:  # one episode (a field decision): skip the padding bookkeeping
-        cells = np.flatnonzero(flags[0, :n_cells])[None]
-        counts = np.array([cells.shape[1]])
-    else:
-        cells, counts = flagged_cells(flags[:, :n_cells])
-    if cells.shape[1] == 0:
-        return np.zeros(query.shape, np.float32)
-    columns = index[cells][:, None, :]  # (E, 1, L); land and padding (-1) are masked below
-    flat = index[query][:, :, None] * table.shape[1] + columns
+        columns = np.flatnonzero(flags[0])[None]
+        return columns, np.array([columns.shape[1]])
+    return flagged_cells(flags)
+
+
+def _nearest(table: np.ndarray, columns: np.ndarray, counts: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(E, Q) least table[row, column] over each episode's columns (-1: ignored)."""
+    if columns.shape[1] == 0:
+        return np.zeros(rows.shape, np.float32)
+    columns = columns[:, None, :]
+    flat = rows[:, :, None] * table.shape[1] + columns
     lengths = table.reshape(-1).take(flat, mode="clip")
     nearest = np.min(lengths, axis=2, where=columns >= 0, initial=np.inf).astype(np.float32)
     nearest[counts == 0] = 0.0
