@@ -4,8 +4,8 @@ Prints, on one CPU thread (torch.set_num_threads(1)):
   - ms per batch-128 double-DQN update (online forward+backward, online and target forward
     on the next states, Adam step) for our network and for the paper's 37 M-parameter one;
   - ms per fleet decision (2 scouts + 2 cleaners: features + both teams' forward + masking)
-    of the shipped Scenario A policy at E = 1, with its parts, against the same policy on the
-    torch networks, and the paper network's four batch-1 forward passes;
+    of each shipped policy at E = 1 on its anchor map, with its parts, against the same policy
+    on the torch networks, and the paper network's four batch-1 forward passes;
   - training throughput of a short real run (env steps/s and updates/s).
 
     python benchmarks/dddql_bench.py [--map ../shared/anchor_maps/comb_port.csv] [--train-seconds 60]
@@ -26,7 +26,7 @@ from policies.dddql.checkpoint import load_checkpoint
 from policies.dddql.features import build_features, n_scalars
 from policies.dddql.inference import one_blas_thread, team_q_values, torch_q
 from policies.dddql.network import DuelingQNet
-from policies.dddql.policy import DDDQLPolicy
+from policies.dddql.policy import DDDQLPolicy, checkpoints_for_grid
 from policies.dddql.train import TrainConfig, Trainer
 from sim import CleanupEnv, WorldConfig, load_grid
 from sim.moves import pick_best
@@ -75,12 +75,12 @@ def time_update(net: nn.Module, make_inputs, repeats: int) -> float:
     return statistics.median(times[1:])
 
 
-def time_decisions(grid, repeats: int) -> dict[str, float]:
-    """Median ms of one full fleet decision of the shipped Scenario A policy at E = 1, with the
+def time_decisions(grid, checkpoint: str, repeats: int) -> dict[str, float]:
+    """Median ms of one full fleet decision of a shipped policy at E = 1 on its map, with the
     decision path (numpy copy of the networks) and, as the same-run baseline, with the torch
     networks; and the decision path's parts (features, Q-values, masking)."""
-    policy = DDDQLPolicy(seed=0, checkpoint="scenario_A_greedy-guided")
-    baseline = DDDQLPolicy(seed=0, checkpoint="scenario_A_greedy-guided")
+    policy = DDDQLPolicy(seed=0, checkpoint=checkpoint)
+    baseline = DDDQLPolicy(seed=0, checkpoint=checkpoint)
     torch_nets = {name: torch_q(net, one_thread=True) for name, net in baseline.networks.items()}
     baseline.fleet_q = lambda features, team: team_q_values(torch_nets, features, team)
     env = CleanupEnv(grid, WorldConfig(), n_envs=1, with_rewards=False)
@@ -161,14 +161,19 @@ def main() -> None:
     paper_ms = time_update(paper, paper_inputs, max(3, args.repeats // 10))
     print(f"batch-128 update: ours {ours_ms:.1f} ms, paper {paper_ms:.0f} ms "
           f"(ours is {paper_ms / ours_ms:.0f}x cheaper)")
-    decision = time_decisions(grid, args.repeats * 40)
     paper_decision = time_paper_decision(paper, args.repeats)
-    print(f"fleet decision (4 agents, E=1, shipped Scenario A fleet): {decision['decision']:.3f} ms "
-          f"median (features {decision['features']:.3f}, Q-values {decision['q']:.3f}, masking "
-          f"{decision['masking']:.3f}; parts timed separately); with the torch networks instead "
-          f"of their numpy copy {decision['torch']:.3f} ms ({decision['torch'] / decision['decision']:.2f}x); "
-          f"paper network forward only {paper_decision:.1f} ms "
-          f"({paper_decision / decision['decision']:.0f}x)")
+    for map_path in sorted(DEFAULT_MAP.parent.glob("*.csv")):
+        anchor = load_grid(map_path)
+        for checkpoint in checkpoints_for_grid(anchor.name):
+            decision = time_decisions(anchor, checkpoint, args.repeats * 40)
+            scalar_set = load_checkpoint(checkpoint).networks["scout"].config["scalar_set"]
+            print(f"fleet decision (4 agents, E=1, shipped {checkpoint} on its map, {scalar_set} "
+                  f"scalars): {decision['decision']:.3f} ms median (features "
+                  f"{decision['features']:.3f}, Q-values {decision['q']:.3f}, masking "
+                  f"{decision['masking']:.3f}; parts timed separately); with the torch networks "
+                  f"instead of their numpy copy {decision['torch']:.3f} ms "
+                  f"({decision['torch'] / decision['decision']:.2f}x); paper network forward only "
+                  f"{paper_decision:.1f} ms ({paper_decision / decision['decision']:.0f}x)")
     steps, updates = training_throughput(grid, args.train_seconds, config["scalar_set"])
     print(f"training ({args.train_seconds:.0f} s incl. greedy prefill, 32 envs): {steps:,.0f} env steps/s, "
           f"{updates:.1f} updates/s per team (averaged over the whole run)")
