@@ -124,12 +124,26 @@ def apply_moves(tables: MoveTables, positions: np.ndarray, actions: np.ndarray) 
 
 def pick_best(scores: np.ndarray, allowed: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Argmax over allowed actions with ties broken uniformly at random; STAY if none allowed."""
+    if scores.shape[0] == 1:
+        return _pick_best_one(scores[0].tolist(), allowed[0].tolist(), rng.random(scores.shape))
     masked = np.where(allowed, scores, -np.inf)
     best = masked.max(axis=1, keepdims=True)
     ties = allowed & (masked == best)
     keys = np.where(ties, rng.random(scores.shape), -1.0)
     choice = keys.argmax(axis=1)
     return np.where(allowed.any(axis=1), choice, STAY)
+
+
+def _pick_best_one(scores: list[float], allowed: list[bool], keys: np.ndarray) -> np.ndarray:
+    """:func:`pick_best` for one episode, in plain Python (a fleet decision's 8 moves are
+    cheaper to walk than to hand to numpy), with the same draws and the same choice: the
+    allowed move with the best score, among ties the one with the largest key."""
+    keys_ = keys[0].tolist()
+    best, best_key, choice = -np.inf, -1.0, STAY
+    for move, (score, ok, key) in enumerate(zip(scores, allowed, keys_, strict=True)):
+        if ok and (score > best or (score == best and key > best_key) or choice == STAY):
+            best, best_key, choice = score, key, move
+    return np.array([choice])
 
 
 def pick_random(allowed: np.ndarray, rng: np.random.Generator) -> np.ndarray:

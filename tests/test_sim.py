@@ -10,7 +10,7 @@ from sim import STAY, CleanupEnv, WorldConfig
 from sim.config import CLEANER
 from sim.grid import SHORE_LOOKUP_SIDE
 from sim.metrics import mean_ci, mse_paper, mse_plain, ptc
-from sim.moves import pick_random
+from sim.moves import pick_best, pick_random
 from sim.trash import SHORE_INSET, _nearest_water, _push_back, keep_on_water
 from sim.water_paths import flagged_path_distance
 
@@ -67,6 +67,22 @@ def test_sailing_distance_goes_round_the_pier_and_is_inf_where_cut_off():
     on_land = np.zeros((1, grid.n_cells + 1), bool)
     on_land[0, 2] = True  # a known item on land is unreachable, not "nothing known"
     assert np.isinf(flagged_path_distance(table, index, on_land, query[:1])).all()
+
+
+def test_one_episode_pick_best_chooses_as_the_batched_one_with_the_same_draws():
+    """pick_best's one-episode path (plain Python) against its batched path: a batch's first
+    row draws the same 8 tie-breaking keys as a one-row call from the same generator."""
+    rng = np.random.default_rng(5)
+    for trial in range(3000):
+        scores = rng.integers(0, 3, (1, 8)).astype(float)  # many ties
+        if trial % 5 == 0:
+            scores[0, rng.integers(8)] = -np.inf
+        allowed = rng.random((1, 8)) < rng.random()
+        seed = int(rng.integers(1 << 30))
+        one = pick_best(scores, allowed, np.random.default_rng(seed))
+        batched = pick_best(np.repeat(scores, 2, 0), np.repeat(allowed, 2, 0), np.random.default_rng(seed))
+        assert one.tolist() == batched[:1].tolist()
+        assert one[0] == STAY if not allowed.any() else allowed[0, one[0]]
 
 
 def test_move_directions_follow_spec_angles():
