@@ -239,15 +239,25 @@ def torch_q(net: torch.nn.Module, one_thread: bool = False) -> QFunction:
 
 
 @lru_cache(maxsize=1)
-def _blas_controller() -> ThreadpoolController:
-    return ThreadpoolController()  # inspects the loaded libraries once (milliseconds)
+def _blas_libraries() -> list:
+    """numpy's BLAS libraries (threadpoolctl inspects the loaded ones once: milliseconds)."""
+    return ThreadpoolController().select(user_api="blas").lib_controllers
 
 
-def one_blas_thread() -> contextlib.AbstractContextManager:
-    """numpy's BLAS on one thread (about 10 us to enter and leave): OpenBLAS splits even a
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """numpy's BLAS on one thread (about 5 us to enter and leave): OpenBLAS splits even a
     fleet decision's small products over both cores, and next to another busy process the
     decision took 1.13 ms that way against 1.02 ms on one thread."""
-    return _blas_controller().limit(limits=1, user_api="blas")
+    libraries = _blas_libraries()
+    before = [library.num_threads for library in libraries]
+    for library in libraries:
+        library.set_num_threads(1)
+    try:
+        yield
+    finally:
+        for library, threads in zip(libraries, before, strict=True):
+            library.set_num_threads(threads)
 
 
 @contextlib.contextmanager
