@@ -61,6 +61,7 @@ class SharedBelief:
         # (n_water, 8) the water cells beside each water cell, the sentinel column where none
         beside = grid.move_table(1)[grid.water_flat]
         self._water_neighbours = np.where(beside >= 0, beside, n)
+        self._row_starts = (np.arange(n_envs) * (n + 1))[:, None]  # (E, 1) into flat (E, n + 1)
 
     def _agent_disc_table(self) -> np.ndarray:
         tables = [self.grid.disc_table(r) for r in self.fleet.radius]
@@ -101,7 +102,7 @@ class SharedBelief:
         grid = self.grid
         # the nearest uncovered cell by water is always one beside a covered cell (the first
         # uncovered cell on the way there), so the search needs only that frontier
-        rows = (np.arange(self.n_envs) * (grid.n_cells + 1))[:, None]
+        rows = self._row_starts
         flat_coverage = self.coverage.reshape(-1)
         beside = flat_coverage.take(rows[:, :, None] + self._water_neighbours)  # (E, n_water, 8)
         beside_covered = beside.view(np.uint64)[..., 0] != 0  # any of the 8 (one word each)

@@ -178,8 +178,8 @@ class Grid:
         over water and the (H*W + 1,) water index of each flat cell (-1 for land and the
         belief's sentinel column); see :mod:`sim.water_paths`."""
         step_lengths = np.hypot(*ACTION_DELTAS.T.astype(float))
-        table = water_path_table(self.move_table(1), self.water_flat, step_lengths)
-        return table, water_index(self.n_cells, self.water_flat)
+        index = water_index(self.n_cells, self.water_flat)
+        return water_path_table(self.move_table(1), self.water_flat, index, step_lengths), index
 
 
 def _build_move_table(mask: np.ndarray, speed: int) -> np.ndarray:

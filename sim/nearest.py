@@ -12,6 +12,9 @@ import numpy as np
 
 def flagged_cells(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(E, n) bool -> (E, L) flat indices of the flagged cells, -1 padded, and (E,) counts."""
+    if flags.shape[0] == 1:  # one episode (a field decision): no padding to work out
+        cells = np.flatnonzero(flags[0])[None]
+        return cells, np.array([cells.shape[1]])
     env, cell = np.nonzero(flags)
     n_envs = flags.shape[0]
     counts = np.bincount(env, minlength=n_envs)
@@ -28,11 +31,7 @@ def _squared_distances(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(E, Q, L) squared distances from the query cells to the flagged ones (int64 max where
     a padding slot), with the (E, L) flagged cells and (E,) counts."""
-    if flags.shape[0] == 1:  # one episode (a field decision): skip the padding bookkeeping
-        cells = np.flatnonzero(flags[0])[None]
-        counts = np.array([cells.shape[1]])
-    else:
-        cells, counts = flagged_cells(flags)
+    cells, counts = flagged_cells(flags)
     qr, qc = np.divmod(query, width)
     fr, fc = np.divmod(cells, width)
     d2 = (qr[:, :, None] - fr[:, None, :]) ** 2 + (qc[:, :, None] - fc[:, None, :]) ** 2

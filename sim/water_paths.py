@@ -19,20 +19,20 @@ MAX_WATER_CELLS = 16_000  # all pairs in float16: 512 MB at this size
 
 
 def water_path_table(
-    move_table: np.ndarray, water_flat: np.ndarray, step_lengths: np.ndarray
+    move_table: np.ndarray, water_flat: np.ndarray, index: np.ndarray, step_lengths: np.ndarray
 ) -> np.ndarray:
     """(n_water, n_water) float16 path lengths between water cells (inf where unconnected).
 
     Args:
         move_table: (n_cells, 8) speed-1 targets, -1 where a move is invalid.
         water_flat: (n_water,) flat indices of the water cells, ascending.
+        index: :func:`water_index` of those cells.
         step_lengths: (8,) length of each move (1 or sqrt(2)).
     """
     n_water = len(water_flat)
     if n_water > MAX_WATER_CELLS:
         raise ValueError(f"water path distances are kept for all pairs of water cells: "
                          f"{n_water} water cells is more than the {MAX_WATER_CELLS} supported")
-    index = water_index(move_table.shape[0], water_flat)
     targets = move_table[water_flat]
     source, action = np.nonzero(targets >= 0)
     graph = csr_matrix((step_lengths[action], (source, index[targets[source, action]])),
@@ -60,7 +60,7 @@ def flagged_path_distance(
         flags: (E, n) bool over flat cells (columns past the grid are ignored).
         query: (E, Q) flat water cells.
     """
-    cells, counts = _flagged(flags[:, : len(index) - 1])
+    cells, counts = flagged_cells(flags[:, : len(index) - 1])
     return _nearest(table, index[cells], counts, index[query])  # land and padding -> -1
 
 
@@ -69,16 +69,8 @@ def water_flagged_path_distance(
 ) -> np.ndarray:
     """:func:`flagged_path_distance` with the flags given over the water cells (E, n_water),
     in the order of ``Grid.water_flat``."""
-    columns, counts = _flagged(water_flags)
+    columns, counts = flagged_cells(water_flags)
     return _nearest(table, columns, counts, index[query])
-
-
-def _flagged(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(E, L) flagged columns, -1 padded, and (E,) counts."""
-    if flags.shape[0] == 1:  # one episode (a field decision): skip the padding bookkeeping
-        columns = np.flatnonzero(flags[0])[None]
-        return columns, np.array([columns.shape[1]])
-    return flagged_cells(flags)
 
 
 def _nearest(table: np.ndarray, columns: np.ndarray, counts: np.ndarray, rows: np.ndarray) -> np.ndarray:
