@@ -35,7 +35,7 @@ def _squared_distances(
     qr, qc = np.divmod(query, width)
     fr, fc = np.divmod(cells, width)
     d2 = (qr[:, :, None] - fr[:, None, :]) ** 2 + (qc[:, :, None] - fc[:, None, :]) ** 2
-    if flags.shape[0] > 1:
+    if (counts < cells.shape[1]).any():  # padding slots exist only where episodes differ
         d2 = np.where(cells[:, None, :] >= 0, d2, np.iinfo(np.int64).max)
     return d2, cells, counts
 
