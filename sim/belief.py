@@ -58,10 +58,6 @@ class SharedBelief:
         self.trail = np.full((n_envs, fleet.n, trail_length), -1, np.int64)
         self._water = np.append(grid.mask_flat, False)
         self._disc_table = self._agent_disc_table()
-        # (n_water, 8) the water cells beside each water cell, the sentinel column where none
-        beside = grid.move_table(1)[grid.water_flat]
-        self._water_neighbours = np.where(beside >= 0, beside, n)
-        self._row_starts = (np.arange(n_envs) * (n + 1))[:, None]  # (E, 1) into flat (E, n + 1)
 
     def _agent_disc_table(self) -> np.ndarray:
         tables = [self.grid.disc_table(r) for r in self.fleet.radius]
@@ -99,17 +95,8 @@ class SharedBelief:
     def unexplored_path_distance(self, cells: np.ndarray) -> np.ndarray:
         """(E, Q) sailing distance from flat water cells to the nearest uncovered water cell
         (0 on one, and where all water is covered; inf where none can be reached)."""
-        grid = self.grid
-        # the nearest uncovered cell by water is always one beside a covered cell (the first
-        # uncovered cell on the way there), so the search needs only that frontier
-        rows = self._row_starts
-        flat_coverage = self.coverage.reshape(-1)
-        beside = flat_coverage.take(rows[:, :, None] + self._water_neighbours)  # (E, n_water, 8)
-        beside_covered = beside.view(np.uint64)[..., 0] != 0  # any of the 8 (one word each)
-        frontier = beside_covered & ~flat_coverage.take(rows + grid.water_flat)
-        distance = water_flagged_path_distance(*grid.water_paths, frontier, cells)
-        distance[~flat_coverage.take(rows + cells)] = 0.0
-        return distance
+        uncovered = ~self.coverage.take(self.grid.water_flat, axis=1)
+        return water_flagged_path_distance(*self.grid.water_paths, uncovered, cells)
 
     def discs(self, agent_cells: np.ndarray) -> np.ndarray:
         """(E, N) flat agent cells -> (E, N, D) flat disc cells, sentinel padded."""

@@ -21,7 +21,9 @@ MAX_WATER_CELLS = 16_000  # all pairs in float16: 512 MB at this size
 def water_path_table(
     move_table: np.ndarray, water_flat: np.ndarray, index: np.ndarray, step_lengths: np.ndarray
 ) -> np.ndarray:
-    """(n_water, n_water) float16 path lengths between water cells (inf where unconnected).
+    """(n_water + 1, n_water + 1) float16 path lengths between water cells (inf where
+    unconnected); the last row and column are the "nowhere" slot of :func:`water_index`
+    (land, padding), inf to and from everything.
 
     Args:
         move_table: (n_cells, 8) speed-1 targets, -1 where a move is invalid.
@@ -37,13 +39,15 @@ def water_path_table(
     source, action = np.nonzero(targets >= 0)
     graph = csr_matrix((step_lengths[action], (source, index[targets[source, action]])),
                        shape=(n_water, n_water))
-    return dijkstra(graph, directed=True).astype(np.float16)
+    table = np.full((n_water + 1, n_water + 1), np.inf, np.float16)
+    table[:n_water, :n_water] = dijkstra(graph, directed=True)
+    return table
 
 
 def water_index(n_cells: int, water_flat: np.ndarray) -> np.ndarray:
-    """(n_cells + 1,) position of each flat cell among the water cells, -1 for land and for
-    the sentinel column the belief arrays carry."""
-    index = np.full(n_cells + 1, -1, np.int64)
+    """(n_cells + 1,) position of each flat cell among the water cells; land and the
+    sentinel column the belief arrays carry get n_water, the table's "nowhere" slot."""
+    index = np.full(n_cells + 1, len(water_flat), np.int64)
     index[water_flat] = np.arange(len(water_flat))
     return index
 
@@ -61,25 +65,38 @@ def flagged_path_distance(
         query: (E, Q) flat water cells.
     """
     cells, counts = flagged_cells(flags[:, : len(index) - 1])
-    return _nearest(table, index[cells], counts, index[query])  # land and padding -> -1
+    # padding -1 reads index[-1], the sentinel column: the nowhere slot
+    return _nearest(table, index[cells], counts, index[query])
 
 
 def water_flagged_path_distance(
     table: np.ndarray, index: np.ndarray, water_flags: np.ndarray, query: np.ndarray
 ) -> np.ndarray:
-    """:func:`flagged_path_distance` with the flags given over the water cells (E, n_water),
-    in the order of ``Grid.water_flat``."""
-    columns, counts = flagged_cells(water_flags)
-    return _nearest(table, columns, counts, index[query])
+    """:func:`flagged_path_distance` for flags given over the water cells (E, n_water), in
+    the order of ``Grid.water_flat``, and suited to many flagged cells (e.g. all uncovered
+    water): each query reads its whole table row, with the unflagged cells hidden."""
+    # hidden entries get all bits set, above inf in the uint16 order (see _nearest): one
+    # contiguous OR and minimum over each row, cheaper than gathering hundreds of columns
+    hidden = np.zeros((len(water_flags), table.shape[1]), np.uint16)  # the nowhere slot: hidden
+    hidden[:, :-1] = water_flags
+    hidden -= 1
+    lengths = table.view(np.uint16).take(index[query], axis=0)  # (E, Q, n_water + 1)
+    lengths |= hidden[:, None, :]
+    least = lengths.min(axis=2)
+    nearest = least.view(np.float16).astype(np.float32)
+    nearest[least == np.iinfo(np.uint16).max] = 0.0  # the episode flags nothing
+    return nearest
 
 
 def _nearest(table: np.ndarray, columns: np.ndarray, counts: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """(E, Q) least table[row, column] over each episode's columns (-1: ignored)."""
+    """(E, Q) least table[row, column] over each episode's columns (padded with the
+    table's "nowhere" slot, which never wins)."""
     if columns.shape[1] == 0:
         return np.zeros(rows.shape, np.float32)
-    columns = columns[:, None, :]
-    flat = rows[:, :, None] * table.shape[1] + columns
-    lengths = table.reshape(-1).take(flat, mode="clip")
-    nearest = np.min(lengths, axis=2, where=columns >= 0, initial=np.inf).astype(np.float32)
+    # lengths are >= 0 or inf, and such float16 values order as their bits do: the minimum
+    # over the uint16 view is exact and about twice as fast as numpy's float16 one
+    bits = table.view(np.uint16).reshape(-1)
+    lengths = bits.take(rows[:, :, None] * table.shape[1] + columns[:, None, :])
+    nearest = lengths.min(axis=2).view(np.float16).astype(np.float32)
     nearest[counts == 0] = 0.0
     return nearest

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 
-from sim import STAY, CleanupEnv, WorldConfig
+from sim import STAY, CleanupEnv, SharedBelief, WorldConfig
 from sim.config import CLEANER
 from sim.grid import SHORE_LOOKUP_SIDE
 from sim.metrics import mean_ci, mse_paper, mse_plain, ptc
@@ -56,7 +56,9 @@ def test_sailing_distance_goes_round_the_pier_and_is_inf_where_cut_off():
     assert float(table[a, b]) == float(table[b, a])
     assert table[a, a] == 0 and table[a, index[0 * w]] == 1
     assert np.isinf(table[a, index[7 * w]])  # (7, 0) is not connected to the rest
-    assert index[2] == -1 and index[-1] == -1  # land, and the belief's sentinel column
+    nowhere = len(grid.water_flat)  # land, and the belief's sentinel column
+    assert index[2] == nowhere and index[-1] == nowhere
+    assert np.isinf(table[nowhere]).all() and np.isinf(table[:, nowhere]).all()
     flags = np.zeros((2, grid.n_cells + 1), bool)
     flags[0, 0 * w + 3] = True  # a known item across the pier; episode 1 knows nothing
     query = np.array([[0 * w + 1, 7 * w], [0 * w + 1, 7 * w]])
@@ -67,6 +69,27 @@ def test_sailing_distance_goes_round_the_pier_and_is_inf_where_cut_off():
     on_land = np.zeros((1, grid.n_cells + 1), bool)
     on_land[0, 2] = True  # a known item on land is unreachable, not "nothing known"
     assert np.isinf(flagged_path_distance(table, index, on_land, query[:1])).all()
+
+
+def test_unexplored_sailing_distance_goes_round_the_pier_and_ignores_covered_water():
+    grid = grid_from_text(PIER.strip() + "\n#####\n..###")  # two last water cells cut off
+    w = grid.shape[1]
+    belief = SharedBelief(grid, WorldConfig(n_scouts=1, n_cleaners=1).fleet(), n_envs=3)
+    cut_off = [7 * w, 7 * w + 1]
+    belief.coverage[0, grid.water_flat] = True
+    belief.coverage[0, 0 * w + 3] = False  # only (0, 3), across the pier, is left to explore
+    belief.coverage[1, grid.water_flat] = True  # everything explored
+    belief.coverage[2, grid.water_flat] = True
+    belief.coverage[2, cut_off] = False  # only the cut-off cells are left
+    query = np.tile([0 * w + 1, 0 * w + 3, 7 * w], (3, 1))  # (0, 1), (0, 3), (7, 0)
+    got = belief.unexplored_path_distance(query)
+    assert got[0, 0] == pytest.approx(6 + 2 * np.sqrt(2), rel=1e-3)  # round the pier
+    assert got[0, 1] == 0 and np.isinf(got[0, 2])  # on it; cannot sail to it
+    assert (got[1] == 0).all()  # nothing left: no pull anywhere
+    assert np.isinf(got[2, :2]).all() and got[2, 2] == 0
+    alone = SharedBelief(grid, belief.fleet, n_envs=1)  # one episode reads as in a batch
+    alone.coverage[0] = belief.coverage[0]
+    np.testing.assert_array_equal(alone.unexplored_path_distance(query[:1]), got[:1])
 
 
 def test_one_episode_pick_best_chooses_as_the_batched_one_with_the_same_draws():

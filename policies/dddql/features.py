@@ -242,17 +242,15 @@ def move_hints(state: FleetState, distances: tuple[str, ...] = ("trash",)) -> np
     # here, then the 8 targets (an invalid move asks about the agent's own cell: hint 0)
     query = np.concatenate([positions[..., None], state.moves.targets_or_here(positions)], axis=2)
     query = query.reshape(n_envs, -1)
-    hints = np.empty((n_envs, n_agents, 9 * len(distances)), np.float32)
-    for k, name in enumerate(distances):
-        measure = getattr(state.belief, HINT_DISTANCES[name])
-        distance = measure(query).reshape(n_envs, n_agents, 9).astype(np.float32, copy=False)
-        part = hints[..., 9 * k: 9 * (k + 1)]
-        part[..., 0] = np.minimum(distance[..., 0] / DISTANCE_SCALE, 1.0)
-        np.subtract(distance[..., 1:], distance[..., :1], out=part[..., 1:])
-        part[..., 1:] /= 2.0
-        if name.endswith("-sailing"):  # unreachable (inf - inf): as if there were nothing
-            np.nan_to_num(part[..., 1:], copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-    return hints
+    measured = [getattr(state.belief, HINT_DISTANCES[name])(query) for name in distances]
+    distance = np.stack(measured, axis=1).astype(np.float32, copy=False)
+    distance = distance.reshape(n_envs, len(distances), n_agents, 9)  # (E, K, N, 9)
+    here = distance[..., :1]
+    hints = (distance - here) * np.float32(0.5)
+    hints[..., :1] = np.minimum(here, DISTANCE_SCALE) / DISTANCE_SCALE
+    # a sailing distance that cannot be reached (inf - inf, inf - d): as if there were nothing
+    hints[~np.isfinite(hints)] = 0.0
+    return hints.transpose(0, 2, 1, 3).reshape(n_envs, n_agents, 9 * len(distances))
 
 
 def valid_moves(state: FleetState) -> np.ndarray:
