@@ -8,6 +8,7 @@ the radius 6 the paper's text states.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -93,7 +94,8 @@ class Fleet:
     def is_scout(self) -> np.ndarray:
         return self.team == SCOUT
 
-    @property
-    def decision_order(self) -> np.ndarray:
+    @cached_property
+    def decision_order(self) -> tuple[int, ...]:
         """Cleaners decide first (the paper's safety coordination), then scouts, by id."""
-        return np.concatenate([np.flatnonzero(self.is_cleaner), np.flatnonzero(self.is_scout)])
+        order = np.concatenate([np.flatnonzero(self.is_cleaner), np.flatnonzero(self.is_scout)])
+        return tuple(order.tolist())

@@ -75,6 +75,8 @@ def resolve_moves(
         (E, N) actions actually taken: the chosen action where it was allowed, else STAY.
     """
     n_envs, n_agents = positions.shape
+    if n_envs == 1:
+        return _resolve_one(tables, positions, choose, present, deciding)
     env = np.arange(n_envs)
     actions = np.full((n_envs, n_agents), STAY, np.int64)
     # undecided agents block their current cell; absent ones block nothing
@@ -90,9 +92,6 @@ def resolve_moves(
         if present is not None:
             allowed &= present[:, agent : agent + 1]
         chosen = np.asarray(choose(int(agent), allowed, targets), dtype=np.int64)
-        if n_envs == 1:  # a field decision: scalar checks beat five boolean-indexing passes
-            _take_one(int(chosen[0]), allowed[0], targets[0], actions[0], claimed[0], agent)
-            continue
         ok = (chosen >= 0) & (chosen < allowed.shape[1])
         ok[ok] = allowed[env[ok], chosen[ok]]
         actions[ok, agent] = chosen[ok]
@@ -100,14 +99,29 @@ def resolve_moves(
     return actions
 
 
-def _take_one(
-    chosen: int, allowed: np.ndarray, targets: np.ndarray, actions: np.ndarray,
-    claimed: np.ndarray, agent: int,
-) -> None:
-    """One episode's part of :func:`resolve_moves`: record the chosen move if it is allowed."""
-    if 0 <= chosen < len(allowed) and allowed[chosen]:
-        actions[agent] = chosen
-        claimed[agent] = targets[chosen]
+def _resolve_one(
+    tables: MoveTables, positions: np.ndarray, choose: Chooser,
+    present: np.ndarray | None, deciding: np.ndarray | None,
+) -> np.ndarray:
+    """:func:`resolve_moves` for one episode (a field decision), the same rules in plain
+    Python: a few agents' 8 moves are cheaper to walk than numpy's per-call cost (~70 us of
+    small array operations for 4 agents)."""
+    n_agents = positions.shape[1]
+    taking_part = [True] * n_agents if present is None else present[0].tolist()
+    claimed = [cell if part else -2 for cell, part in zip(positions[0].tolist(), taking_part, strict=True)]
+    actions = [STAY] * n_agents
+    all_targets = tables.all_targets(positions)  # (1, N, 8)
+    for agent in tables.fleet.decision_order:
+        if deciding is not None and not deciding[agent]:
+            continue
+        targets = all_targets[:, agent]
+        blocked = claimed[:agent] + claimed[agent + 1:]
+        allowed = [taking_part[agent] and cell >= 0 and cell not in blocked for cell in targets[0].tolist()]
+        chosen = int(np.asarray(choose(agent, np.array([allowed]), targets))[0])
+        if 0 <= chosen < len(allowed) and allowed[chosen]:
+            actions[agent] = chosen
+            claimed[agent] = int(targets[0, chosen])
+    return np.array([actions], np.int64)
 
 
 def apply_moves(tables: MoveTables, positions: np.ndarray, actions: np.ndarray) -> np.ndarray:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
@@ -10,7 +12,7 @@ from sim import STAY, CleanupEnv, SharedBelief, WorldConfig
 from sim.config import CLEANER
 from sim.grid import SHORE_LOOKUP_SIDE
 from sim.metrics import mean_ci, mse_paper, mse_plain, ptc
-from sim.moves import pick_best, pick_random
+from sim.moves import MoveTables, pick_best, pick_random, resolve_moves
 from sim.trash import SHORE_INSET, _nearest_water, _push_back, keep_on_water
 from sim.water_paths import flagged_path_distance
 
@@ -433,6 +435,32 @@ def test_absent_vehicle_frees_its_node():
     state.present = np.array([[True, False]])
     actions = state.decide(lambda _a, allowed, _t: np.where(allowed[:, 2], 2, STAY))  # +col
     assert actions[0].tolist() == [2, STAY]  # (0,1) is free: its boat is lost
+
+
+def test_one_episode_masking_decides_as_the_batched_one():
+    """resolve_moves' one-episode path (plain Python) against its batched path, on crowded
+    random states with lost boats, a deciding subset and a chooser that often asks for a
+    blocked move (which must become STAY)."""
+    grid = grid_from_text("....#\n.....\n.#...\n.....")
+    fleet = WorldConfig(n_scouts=2, n_cleaners=4).fleet()
+    tables = MoveTables(grid, fleet)
+    rng = np.random.default_rng(3)
+    n_envs = 200
+    positions = np.stack([rng.choice(grid.water_flat, fleet.n, replace=False) for _ in range(n_envs)])
+    present = rng.random((n_envs, fleet.n)) > 0.2
+    scores = rng.random((n_envs, fleet.n, 8))
+    for deciding in (None, np.array([True, False, True, True, False, True])):
+
+        def choose(agent, allowed, _targets, rows=slice(None)):
+            wanted = scores[rows, agent].argmax(axis=1)  # blind to what is allowed
+            return np.where(allowed.any(axis=1), wanted, STAY)
+
+        batched = resolve_moves(tables, positions, choose, present, deciding)
+        for e in range(n_envs):
+            row = slice(e, e + 1)
+            one = resolve_moves(tables, positions[row], partial(choose, rows=row), present[row], deciding)
+            np.testing.assert_array_equal(one, batched[e:e + 1])
+        assert (batched == STAY).any() and (batched >= 0).any()
 
 
 def test_env_without_history_is_the_same_world(scenario_a):
