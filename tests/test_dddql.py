@@ -378,19 +378,22 @@ def test_numpy_inference_copy_computes_the_torch_network():
 
 def test_fleet_decision_gives_every_agent_its_team_networks_q_values(scenario_a):
     """The stacked decision pass (equal teams, few rows) and the team-by-team one agree with
-    each team's torch network, for the usual fleet, an uneven one and many episodes."""
+    each team's torch network, for the usual fleet, an uneven one, an interleaved one (equal
+    teams, not one after the other) and many episodes."""
     from policies.dddql.inference import FleetDecision, team_q_values, torch_q
 
     torch.manual_seed(2)
     networks = {"scout": DuelingQNet().eval(), "cleaner": DuelingQNet().eval()}
     decision = FleetDecision(networks)
     reference = {name: torch_q(net) for name, net in networks.items()}
-    for (scouts, cleaners), n_envs in (((2, 2), 1), ((2, 2), 20), ((1, 3), 2), ((0, 2), 1)):
+    cases = (((2, 2), 1, False), ((2, 2), 8, False), ((2, 2), 20, False), ((1, 3), 2, False),
+             ((0, 2), 1, False), ((2, 2), 1, True), ((2, 2), 8, True))
+    for (scouts, cleaners), n_envs, interleaved in cases:
         world = WorldConfig(n_scouts=scouts, n_cleaners=cleaners)
         env = CleanupEnv(scenario_a, world, n_envs=n_envs)
         env.reset(np.arange(n_envs))
         features = build_features(env.state, 150, with_valid=False)
-        team = env.fleet.team
+        team = env.fleet.team[[0, 2, 1, 3]] if interleaved else env.fleet.team
         got = decision(features, team)
         expected = team_q_values(reference, features, team)
         assert got.shape == (n_envs, scouts + cleaners, 8)

@@ -212,15 +212,35 @@ class FleetDecision:
         if (self.stacked is None or [name for name, _ in members] != self.teams
                 or len(sizes) != 1 or n_envs * sizes.pop() > SMALL_BATCH):
             return team_q_values(self.per_team, features, team)
-        views = np.stack([features.views[:, agents] for _, agents in members])  # (T, E, n, ...)
-        scalars = np.stack([features.scalars[:, agents] for _, agents in members])
-        teams, rows = len(members), n_envs * views.shape[2]
-        q_teams = self.stacked(views.reshape(teams, rows, *views.shape[3:]),
-                               scalars.reshape(teams, rows, -1))
+        tiled = _tiled(members, len(team))  # the usual fleet order: no copies at E = 1
+        teams, rows = len(members), n_envs * _count(members[0][1], len(team))
+        views = _by_team(features.views, members, tiled).reshape(teams, rows, *features.views.shape[2:])
+        q_teams = self.stacked(views, _by_team(features.scalars, members, tiled).reshape(teams, rows, -1))
+        if tiled:
+            return q_teams.reshape(teams, n_envs, -1, 8).swapaxes(0, 1).reshape(n_envs, len(team), 8)
         q = np.empty((n_envs, len(team), 8), np.float32)
         for (_, agents), q_team in zip(members, q_teams, strict=True):
             q[:, agents] = q_team.reshape(n_envs, -1, 8)
         return q
+
+
+def _tiled(members: list[tuple[str, slice | np.ndarray]], n_agents: int) -> bool:
+    """True where the teams' agents are contiguous slices one after another, covering all."""
+    start = 0
+    for _, agents in members:
+        if not isinstance(agents, slice) or agents.start != start:
+            return False
+        start = agents.stop
+    return start == n_agents
+
+
+def _by_team(array: np.ndarray, members: list[tuple[str, slice | np.ndarray]], tiled: bool) -> np.ndarray:
+    """(E, N, ...) per agent -> (T, E, n, ...) per team of equal size n: a view where the teams
+    tile the agents in order (``tiled``, see :func:`_tiled`), else a stacked copy."""
+    if tiled:
+        n_envs, teams = array.shape[0], len(members)
+        return array.reshape(n_envs, teams, -1, *array.shape[2:]).swapaxes(0, 1)
+    return np.stack([array[:, agents] for _, agents in members])
 
 
 def _count(agents: slice | np.ndarray, n_agents: int) -> int:
