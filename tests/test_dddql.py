@@ -418,7 +418,8 @@ def test_learning_rate_decays_linearly_after_its_start_and_reaches_the_end_value
 def test_resume_with_another_validation_protocol_rescores_the_kept_best(tmp_path):
     """A run resumed with more validation episodes scores its best.pt again under the new
     protocol (no comparing 32-episode and 100-episode means), and its old log gains the new
-    columns instead of getting misaligned rows."""
+    columns instead of getting misaligned rows and loses the rows an interrupted run wrote
+    after the checkpoint it resumes from."""
     import csv
 
     from policies.dddql.train import LOG_COLUMNS
@@ -432,10 +433,13 @@ def test_resume_with_another_validation_protocol_rescores_the_kept_best(tmp_path
     other_scalars = TrainConfig(budget_seconds=12, eval_episodes=4, **{**common, "scalar_set": "base"})
     with pytest.raises(ValueError, match="resume it with --scalar-set move-hints"):
         Trainer(room_grid(), other_scalars, log=lambda _line: None).run(resume=True)
-    with open(out / "log.csv", newline="") as fh:  # a log from before the lr column
-        rows = [r[:-1] for r in csv.reader(fh)]
+    # a log from before the lr column (two rows within the checkpoint's time), and a row an
+    # interrupted run wrote after its last checkpoint
+    old_columns = LOG_COLUMNS[:-1]
+    old_rows = [[str(t)] + ["1"] * (len(old_columns) - 1) for t in (1.0, 2.0)]
+    late = [str(1e6)] + ["1"] * (len(old_columns) - 1)
     with open(out / "log.csv", "w", newline="") as fh:
-        csv.writer(fh).writerows(rows)
+        csv.writer(fh).writerows([old_columns, *old_rows, late])
     lines = []
     resumed = Trainer(room_grid(), TrainConfig(budget_seconds=12, eval_episodes=8, **common),
                       log=lines.append)
@@ -447,4 +451,7 @@ def test_resume_with_another_validation_protocol_rescores_the_kept_best(tmp_path
     with open(out / "log.csv", newline="") as fh:
         table = list(csv.reader(fh))
     assert table[0] == LOG_COLUMNS and all(len(r) == len(LOG_COLUMNS) for r in table)
-    assert table[-1][LOG_COLUMNS.index("lr")] != ""
+    assert [r[: len(old_columns)] for r in table[1:3]] == old_rows  # kept, padded
+    assert all(r[LOG_COLUMNS.index("lr")] == "" for r in table[1:3])
+    assert all(float(r[0]) < 1e6 for r in table[1:])
+    assert any("dropped 1 rows" in line for line in lines), lines

@@ -385,6 +385,10 @@ class Trainer:
                 with np.load(replay) as data:
                     team.replay.load_state_dict(dict(data))
         self.log(f"resumed at {self.progress.env_steps} env steps, {self.progress.updates} updates")
+        dropped = drop_log_rows_after(self.out / "log.csv", self.progress.elapsed)
+        if dropped:
+            self.log(f"log.csv: dropped {dropped} rows written after that checkpoint by an "
+                     f"interrupted run (their timeline is not the one resumed)")
         if state["config"].get("eval_episodes") != self.cfg.eval_episodes:
             self._revalidate_best()
         return True
@@ -500,6 +504,21 @@ def upgrade_log_header(log_csv: Path) -> None:
     pad = [""] * (len(LOG_COLUMNS) - len(rows[0]))
     with open(log_csv, "w", newline="") as fh:
         csv.writer(fh).writerows([LOG_COLUMNS] + [r + pad for r in rows[1:]])
+
+
+def drop_log_rows_after(log_csv: Path, elapsed: float) -> int:
+    """Remove the rows logged after ``elapsed`` seconds (a run interrupted after its last
+    checkpoint logged on, then the resume went back to that checkpoint), so that the log holds
+    one timeline; -> how many rows were dropped."""
+    if not log_csv.is_file():
+        return 0
+    with open(log_csv, newline="") as fh:
+        header, *rows = list(csv.reader(fh))
+    kept = [r for r in rows if float(r[0]) <= elapsed]
+    if len(kept) < len(rows):
+        with open(log_csv, "w", newline="") as fh:
+            csv.writer(fh).writerows([header] + kept)
+    return len(rows) - len(kept)
 
 
 def plot_learning_curve(log_csv: Path, png: Path) -> None:
