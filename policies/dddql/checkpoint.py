@@ -105,10 +105,17 @@ def load_checkpoint(name_or_path: str | os.PathLike) -> FleetCheckpoint:
     return FleetCheckpoint(networks, WorldConfig(**payload["world"]), payload["metadata"])
 
 
-def ship_checkpoint(source: str | os.PathLike, name: str, evaluation: dict[str, Any]) -> Path:
+def ship_checkpoint(
+    source: str | os.PathLike, name: str, evaluation: dict[str, Any],
+    training_phases: list[dict[str, Any]] | None = None,
+) -> Path:
     """Copy a trained checkpoint into the package as ``name`` with its evaluation row(s)
-    (``evaluation``: e.g. ``{"scenario_A": row, "scenario_B": row}`` from ``trashfleet eval``)."""
+    (``evaluation``: e.g. ``{"scenario_A": row, "scenario_B": row}`` from ``trashfleet eval``)
+    and, for a run resumed with other settings, what each phase ran (a checkpoint's
+    ``train_config`` holds only the last phase's)."""
     loaded = load_checkpoint(source)
     metadata = {**loaded.metadata, "name": name, "evaluation": evaluation,
                 "shipped_from": str(source)}
+    if training_phases:
+        metadata["training_phases"] = training_phases
     return save_checkpoint(SHIPPED_DIR / f"{name}.pt", loaded.networks, loaded.world, metadata)
