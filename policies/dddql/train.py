@@ -513,8 +513,12 @@ def drop_log_rows_after(log_csv: Path, elapsed: float) -> int:
     if not log_csv.is_file():
         return 0
     with open(log_csv, newline="") as fh:
-        header, *rows = list(csv.reader(fh))
-    kept = [r for r in rows if float(r[0]) <= elapsed]
+        header, *rows = [r for r in csv.reader(fh) if r]
+    try:
+        kept = [r for r in rows if float(r[0]) <= elapsed]
+    except ValueError as exc:
+        raise ValueError(f"{log_csv}: a row's elapsed_s is not a number ({exc}); the log is "
+                         f"damaged: repair or move it before resuming") from None
     if len(kept) < len(rows):
         with open(log_csv, "w", newline="") as fh:
             csv.writer(fh).writerows([header] + kept)
