@@ -30,6 +30,10 @@ from .network import DuelingQNet
 
 KERNEL, STRIDE, PAD = 3, 2, 1
 SMALL_BATCH = 32  # rows (agents x episodes) up to which a decision runs the numpy copy
+# rows per network up to which the largest product (conv features -> hidden, 0.5 MB of weights)
+# runs as matrix-vector products: a matrix product packs the whole weight matrix first, which
+# for a fleet's 2 rows per team cost twice the arithmetic (90 us against 40 us)
+VECTOR_ROWS = 4
 
 # (views (B, 18, 15, 15) uint8, scalars (B, 4) float32) -> (B, 8) Q-values
 QFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -74,6 +78,7 @@ class NumpyQNets:
             stacked = np.stack([layer[key] for layer in layers])
             setattr(self, key, stacked[:, None] if key.startswith("b") else stacked)
         self.channels = self.w1.shape[2]
+        self.w_mix_conv_rows = np.ascontiguousarray(self.w_mix_conv.transpose(0, 2, 1))  # (T, hidden, n)
         self.index1 = _patch_index(WINDOW, N_CHANNELS, channels_last=False)
         self.index2 = _patch_index(_out_side(WINDOW), self.channels, channels_last=True)
 
@@ -93,7 +98,10 @@ class NumpyQNets:
         h2 = patches.reshape(teams, -1, patches.shape[2]) @ self.w2  # (T, B*16, C)
         h2 += self.b2
         np.maximum(h2, 0.0, out=h2)
-        hidden = h2.reshape(teams, batch, -1) @ self.w_mix_conv
+        if batch <= VECTOR_ROWS:  # (T, 1, hidden, n) @ (T, B, n, 1): one matrix-vector each
+            hidden = (self.w_mix_conv_rows[:, None] @ h2.reshape(teams, batch, -1, 1))[..., 0]
+        else:
+            hidden = h2.reshape(teams, batch, -1) @ self.w_mix_conv
         hidden += scalars.astype(np.float32, copy=False) @ self.w_mix_scalars
         hidden += self.b_mix
         np.maximum(hidden, 0.0, out=hidden)
