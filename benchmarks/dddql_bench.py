@@ -5,7 +5,8 @@ Prints, on one CPU thread (torch.set_num_threads(1)):
     on the next states, Adam step) for our network and for the paper's 37 M-parameter one;
   - ms per fleet decision (2 scouts + 2 cleaners: features + both teams' forward + masking)
     of each shipped policy at E = 1 on its anchor map, with its parts, against the same policy
-    on the torch networks, and the paper network's four batch-1 forward passes;
+    on the torch networks, and the paper network's four batch-1 forward passes: the median of
+    the best of several interleaved rounds (the machine is shared; the spread is printed);
   - training throughput of a short real run (env steps/s and updates/s).
 
     python benchmarks/dddql_bench.py [--map ../shared/anchor_maps/comb_port.csv] [--train-seconds 60]
@@ -75,38 +76,54 @@ def time_update(net: nn.Module, make_inputs, repeats: int) -> float:
     return statistics.median(times[1:])
 
 
-def time_decisions(grid, checkpoint: str, repeats: int) -> dict[str, float]:
-    """Median ms of one full fleet decision of a shipped policy at E = 1 on its map, with the
-    decision path (numpy copy of the networks) and, as the same-run baseline, with the torch
-    networks; and the decision path's parts (features, Q-values, masking)."""
-    policy = DDDQLPolicy(seed=0, checkpoint=checkpoint)
-    baseline = DDDQLPolicy(seed=0, checkpoint=checkpoint)
-    torch_nets = {name: torch_q(net, one_thread=True) for name, net in baseline.networks.items()}
-    baseline.fleet_q = lambda features, team: team_q_values(torch_nets, features, team)
-    env = CleanupEnv(grid, WorldConfig(), n_envs=1, with_rewards=False)
-    env.reset([0])
-    times: dict[str, list[float]] = {k: [] for k in ("decision", "torch", "features", "q", "masking")}
-    for i in range(repeats):
-        state = env.state
-        t0 = time.perf_counter()
-        actions = policy.act(state)
-        t1 = time.perf_counter()
-        baseline.act(state)
-        t2 = time.perf_counter()
-        with one_blas_thread():  # as act() runs them
-            features = build_features(state, policy.episode_length, with_valid=False,
-                                      scalar_set=policy.scalar_set)
-            t3 = time.perf_counter()
-            q = policy.fleet_q(features, state.fleet.team)
-            t4 = time.perf_counter()
-            state.decide(lambda agent, allowed, _t, q=q: pick_best(q[:, agent], allowed, policy.rng))
-            t5 = time.perf_counter()
-        for key, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
-            times[key].append(dt * 1e3)
-        env.step(actions)
-        if env.done[0]:
-            env.reset([i])
-    return {key: statistics.median(values) for key, values in times.items()}
+class DecisionTimer:
+    """Times full fleet decisions of a shipped policy at E = 1 on its map, round by round
+    (rounds of several policies interleave, so a burst of load on the shared machine hits them
+    alike): the decision path (numpy copy of the networks) and, as the same-run baseline, the
+    torch networks; and the decision path's parts (features, Q-values, masking)."""
+
+    KEYS = ("decision", "torch", "features", "q", "masking")
+
+    def __init__(self, grid, checkpoint: str):
+        self.policy = DDDQLPolicy(seed=0, checkpoint=checkpoint)
+        self.baseline = DDDQLPolicy(seed=0, checkpoint=checkpoint)
+        torch_nets = {name: torch_q(net, one_thread=True) for name, net in self.baseline.networks.items()}
+        self.baseline.fleet_q = lambda features, team: team_q_values(torch_nets, features, team)
+        self.env = CleanupEnv(grid, WorldConfig(), n_envs=1, with_rewards=False)
+        self.env.reset([0])
+        self.episodes = 0
+        self.rounds: list[dict[str, float]] = []
+
+    def round(self, decisions: int) -> None:
+        """Time ``decisions`` more steps of the episode stream; keep the round's medians (ms)."""
+        policy, env = self.policy, self.env
+        times: dict[str, list[float]] = {k: [] for k in self.KEYS}
+        for _ in range(decisions):
+            state = env.state
+            t0 = time.perf_counter()
+            actions = policy.act(state)
+            t1 = time.perf_counter()
+            self.baseline.act(state)
+            t2 = time.perf_counter()
+            with one_blas_thread():  # as act() runs them
+                features = build_features(state, policy.episode_length, with_valid=False,
+                                          scalar_set=policy.scalar_set)
+                t3 = time.perf_counter()
+                q = policy.fleet_q(features, state.fleet.team)
+                t4 = time.perf_counter()
+                state.decide(lambda agent, allowed, _t, q=q: pick_best(q[:, agent], allowed, policy.rng))
+                t5 = time.perf_counter()
+            for key, dt in zip(self.KEYS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
+                times[key].append(dt * 1e3)
+            env.step(actions)
+            if env.done[0]:
+                self.episodes += 1
+                env.reset([self.episodes])
+        self.rounds.append({key: statistics.median(values) for key, values in times.items()})
+
+    def best_round(self) -> dict[str, float]:
+        """The round with the lowest decision median (the least disturbed by other load)."""
+        return min(self.rounds, key=lambda r: r["decision"])
 
 
 def time_paper_decision(net: PaperNet, repeats: int) -> float:
@@ -138,6 +155,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--map", default=str(DEFAULT_MAP))
     parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds of decision timing")
     parser.add_argument("--train-seconds", type=float, default=60.0)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -162,18 +180,26 @@ def main() -> None:
     print(f"batch-128 update: ours {ours_ms:.1f} ms, paper {paper_ms:.0f} ms "
           f"(ours is {paper_ms / ours_ms:.0f}x cheaper)")
     paper_decision = time_paper_decision(paper, args.repeats)
+    timers = {}
     for map_path in sorted(DEFAULT_MAP.parent.glob("*.csv")):
         anchor = load_grid(map_path)
         for checkpoint in checkpoints_for_grid(anchor.name):
-            decision = time_decisions(anchor, checkpoint, args.repeats * 40)
-            scalar_set = load_checkpoint(checkpoint).networks["scout"].config["scalar_set"]
-            print(f"fleet decision (4 agents, E=1, shipped {checkpoint} on its map, {scalar_set} "
-                  f"scalars): {decision['decision']:.3f} ms median (features "
-                  f"{decision['features']:.3f}, Q-values {decision['q']:.3f}, masking "
-                  f"{decision['masking']:.3f}; parts timed separately); with the torch networks "
-                  f"instead of their numpy copy {decision['torch']:.3f} ms "
-                  f"({decision['torch'] / decision['decision']:.2f}x); paper network forward only "
-                  f"{paper_decision:.1f} ms ({paper_decision / decision['decision']:.0f}x)")
+            timers[checkpoint] = DecisionTimer(anchor, checkpoint)
+    for _ in range(args.rounds):
+        for timer in timers.values():
+            timer.round(args.repeats * 40 // args.rounds)
+    for checkpoint, timer in timers.items():
+        best = timer.best_round()
+        medians = sorted(r["decision"] for r in timer.rounds)
+        scalar_set = timer.policy.scalar_set
+        print(f"fleet decision (4 agents, E=1, shipped {checkpoint} on its map, {scalar_set} "
+              f"scalars): {best['decision']:.3f} ms median in the best of {args.rounds} "
+              f"interleaved rounds of {args.repeats * 40 // args.rounds} (round medians "
+              f"{medians[0]:.3f}-{medians[-1]:.3f} ms; that round's features "
+              f"{best['features']:.3f}, Q-values {best['q']:.3f}, masking {best['masking']:.3f}, "
+              f"parts timed separately); with the torch networks instead of their numpy copy "
+              f"{best['torch']:.3f} ms ({best['torch'] / best['decision']:.2f}x); paper network "
+              f"forward only {paper_decision:.1f} ms ({paper_decision / best['decision']:.0f}x)")
     steps, updates = training_throughput(grid, args.train_seconds, config["scalar_set"])
     print(f"training ({args.train_seconds:.0f} s incl. greedy prefill, 32 envs): {steps:,.0f} env steps/s, "
           f"{updates:.1f} updates/s per team (averaged over the whole run)")
