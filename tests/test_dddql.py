@@ -9,7 +9,12 @@ import pytest
 import torch
 from scipy.stats import chisquare
 
-from policies.dddql.checkpoint import FleetCheckpoint, load_checkpoint, save_checkpoint
+from policies.dddql.checkpoint import (
+    FleetCheckpoint,
+    load_checkpoint,
+    save_checkpoint,
+    shipped_checkpoints,
+)
 from policies.dddql.features import SCALAR_SETS, WINDOW, build_features
 from policies.dddql.network import DuelingQNet, masked_argmax
 from policies.dddql.policy import DDDQLPolicy
@@ -316,17 +321,19 @@ def test_tiny_training_run_beats_random(tmp_path):
 
 
 SHIPPED_FOR_THE_PAPER_MAPS = ("scenario_A_greedy-guided", "scenario_B_greedy-guided")
+EVERY_SHIPPED = sorted(set(SHIPPED_FOR_THE_PAPER_MAPS) | set(shipped_checkpoints()))
 SHIPPED_METADATA = ("map", "grid", "variant", "fleet", "parameters", "network",
                     "training_wall_seconds", "env_steps", "updates", "evaluation")
 
 
-@pytest.mark.parametrize("name", SHIPPED_FOR_THE_PAPER_MAPS)
+@pytest.mark.parametrize("name", EVERY_SHIPPED)
 def test_shipped_checkpoint_has_its_metadata_and_plays_on_any_grid(name):
-    """Each paper map has a shipped "DDDQL + Greedy" fleet with the metadata a reader needs,
-    and, the network being grid-agnostic, it plays valid moves on a map it never saw."""
+    """Each paper map has a shipped "DDDQL + Greedy" fleet, and every shipped fleet has the
+    metadata a reader needs and, the network being grid-agnostic, plays valid moves on a map
+    it never saw."""
     import json
 
-    from policies.dddql.checkpoint import SHIPPED_DIR, shipped_checkpoints
+    from policies.dddql.checkpoint import SHIPPED_DIR
 
     assert name in shipped_checkpoints()
     sidecar = json.loads((SHIPPED_DIR / f"{name}.json").read_text())  # what a reader opens
