@@ -217,11 +217,12 @@ class FleetDecision:
         members = team_members(team)
         n_envs = features.views.shape[0]
         sizes = {_count(agents, len(team)) for _, agents in members}
+        rows = n_envs * max(sizes, default=0)  # per team, when the teams are equal
         if (self.stacked is None or [name for name, _ in members] != self.teams
-                or len(sizes) != 1 or n_envs * sizes.pop() > SMALL_BATCH):
+                or len(sizes) != 1 or rows > SMALL_BATCH):
             return team_q_values(self.per_team, features, team)
         tiled = _tiled(members, len(team))  # the usual fleet order: no copies at E = 1
-        teams, rows = len(members), n_envs * _count(members[0][1], len(team))
+        teams = len(members)
         views = _by_team(features.views, members, tiled).reshape(teams, rows, *features.views.shape[2:])
         q_teams = self.stacked(views, _by_team(features.scalars, members, tiled).reshape(teams, rows, -1))
         if tiled:
