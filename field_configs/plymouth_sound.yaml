@@ -61,7 +61,9 @@ mission:
 # Peer on loopback; no multicast scouting (the endpoint is explicit).
 zenoh:
   mode: peer
-  endpoints: ["tcp/127.0.0.1:7447"]
+  # the planner listens here; boats and viewers connect to it (or list a field router
+  # under endpoints, which the planner connects to)
+  listen: ["tcp/127.0.0.1:7447"]
   key_prefix: trashfleet/plymouth-sound
 
 # Registered policy names, or checkpoint paths relative to this file.

@@ -454,47 +454,99 @@ def _site_or_default(path: str | None) -> Any:
         raise CliError(str(exc)) from None
 
 
+def _service_arguments(parser: argparse.ArgumentParser) -> None:
+    """What every mission command takes: steps, output folder, resume, logging."""
+    from planner.service import LOG_LEVELS
+
+    parser.add_argument("--steps", type=int, help="mission steps (default: the site's)")
+    parser.add_argument("--out", help="output folder (default: runs/missions/<site>-<time>)")
+    parser.add_argument("--resume", metavar="RUN_FOLDER",
+                        help="continue the mission saved in RUN_FOLDER (its state.npz and log)")
+    parser.add_argument("--log-level", default="WARNING", choices=LOG_LEVELS,
+                        help="console log level (WARNING); the run folder's planner.log gets INFO")
+
+
 def _sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--site", help="site YAML (default: the shipped default site)")
     parser.add_argument("--speedup", type=float, default=50.0,
                         help="simulated seconds per wall second (50)")
-    parser.add_argument("--steps", type=int, help="mission steps (default: the site's)")
     parser.add_argument("--seed", type=int, default=0, help="trash world seed (0)")
-    parser.add_argument("--out", help="output folder (default: runs/missions/<site>-<time>)")
     parser.add_argument("--site-ports", action="store_true",
                         help="use the site's MAVLink/Zenoh ports (default: free loopback ports)")
     parser.add_argument("--no-progress", action="store_true")
+    _service_arguments(parser)
 
 
 def _mission_out(args: argparse.Namespace, site: Any) -> Path:
     import time
 
+    if args.resume:
+        return Path(args.resume)
     return Path(args.out or f"runs/missions/{site.name}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-def _run_sim(args: argparse.Namespace) -> int:
-    import asyncio
+def _resumed_site_path(args: argparse.Namespace) -> str | None:
+    """--site, or for --resume the site file named in the run's log header."""
+    if args.site or not args.resume:
+        return args.site
+    from planner.mission_log import MissionLogError, read_log
 
+    try:
+        return read_log(Path(args.resume) / "mission.jsonl").header["site_file"]
+    except MissionLogError as exc:
+        raise CliError(f"--resume {args.resume}: {exc}") from None
+
+
+def _run_service(args: argparse.Namespace, out: Path, coro: Any) -> Any:
+    """Run a mission coroutine: logging into ``out``, signals, one-line operational errors.
+    Returns the coroutine's result, or an int exit status when it was stopped by a signal."""
+    from planner.service import Interrupted, configure_logging, operational_error, run_until_signal
+
+    log_file = configure_logging(out, args.log_level)
+    try:
+        return run_until_signal(coro)
+    except Interrupted as stop:
+        print(f"stopped by {stop.signal_name}: boats told to hold, log kept in "
+              f"{out / 'mission.jsonl'} (continue with --resume {out}; details in {log_file})")
+        return stop.exit_status
+    except Exception as exc:
+        line = operational_error(exc)
+        if line is None:
+            raise
+        raise CliError(f"{line} (log: {log_file})") from None
+
+
+def _run_sim(args: argparse.Namespace) -> int:
     from planner.simulate import SimOptions, simulate
 
-    site = _site_or_default(args.site)
+    site = _site_or_default(_resumed_site_path(args))
     if args.speedup <= 0 or (args.steps is not None and args.steps < 1):
         raise CliError("--speedup must be > 0 and --steps >= 1")
     out = _mission_out(args, site)
+    _check_resume_folder(args, out)
     options = SimOptions(out=out, speedup=args.speedup, seed=args.seed, steps=args.steps,
-                         free_ports=not args.site_ports)
+                         free_ports=not args.site_ports, resume=bool(args.resume))
     steps = args.steps or site.mission_steps
-    print(f"simulated mission on {site.name} ({site.path}): {len(site.vehicles)} boats, "
+    verb = "resuming the simulated mission" if args.resume else "simulated mission"
+    print(f"{verb} on {site.name} ({site.path}): {len(site.vehicles)} boats, "
           f"{steps} steps, speed-up {args.speedup:g}x; writing {out}", flush=True)
     with _mission_progress(not args.no_progress, steps) as on_step:
-        try:
-            report = asyncio.run(simulate(site, options, on_step=on_step))
-        except KeyboardInterrupt:
-            print(f"interrupted: boats told to hold, log kept in {out / 'mission.jsonl'}")
-            return 130
+        report = _run_service(args, out, simulate(site, options, on_step=on_step))
+    if isinstance(report, int):
+        return report
     print(report.summary())
     print(f"report: {out / 'report.json'}\nfigure: {report.png}")
     return 0
+
+
+def _check_resume_folder(args: argparse.Namespace, out: Path) -> None:
+    if args.resume and args.out:
+        raise CliError("--resume continues in its own folder: leave out --out")
+    if args.resume and not (out / "state.npz").is_file():
+        raise CliError(f"--resume {out}: no state.npz there (a mission saves it after each step)")
+    if not args.resume and (out / "mission.jsonl").exists():
+        raise CliError(f"{out} already holds a mission log: choose another --out, or continue "
+                       f"it with --resume {out}")
 
 
 class _mission_progress:
@@ -512,7 +564,7 @@ class _mission_progress:
                              TextColumn("step {task.completed}/{task.total}"), TimeElapsedColumn())
         self._bar.start()
         task = self._bar.add_task("mission", total=self.steps)
-        return lambda _plan: self._bar.advance(task)
+        return lambda plan: self._bar.update(task, completed=plan.step + 1)
 
     def __exit__(self, *_exc: object) -> None:
         if self._bar is not None:
@@ -520,24 +572,25 @@ class _mission_progress:
 
 
 def _run_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--site", required=True, help="site YAML with the real boats' addresses")
-    parser.add_argument("--steps", type=int, help="mission steps (default: the site's)")
-    parser.add_argument("--out", help="output folder (default: runs/missions/<site>-<time>)")
+    parser.add_argument("--site", help="site YAML with the real boats' addresses "
+                        "(required unless --resume)")
+    _service_arguments(parser)
 
 
 def _run_real(args: argparse.Namespace) -> int:
-    import asyncio
-
     from planner.field_run import run_mission
 
-    site = _site_or_default(args.site)
+    site_path = _resumed_site_path(args)
+    if site_path is None:
+        raise CliError("--site is required (or --resume RUN_FOLDER)")
+    site = _site_or_default(site_path)
     out = _mission_out(args, site)
+    _check_resume_folder(args, out)
     print(f"mission on {site.name} with real vehicles: {', '.join(site.vehicle_ids)}; log {out}")
-    try:
-        result = asyncio.run(run_mission(site, out, steps=args.steps))
-    except KeyboardInterrupt:
-        print(f"interrupted: boats told to hold, log kept in {out / 'mission.jsonl'}")
-        return 130
+    result = _run_service(args, out, run_mission(site, out, steps=args.steps,
+                                                 resume=bool(args.resume)))
+    if isinstance(result, int):
+        return result
     print(f"{result.steps} steps, {result.reason}, {result.wall_s:.0f} s; log {out / 'mission.jsonl'}")
     return 0
 
@@ -560,6 +613,8 @@ def _run_replay(args: argparse.Namespace) -> int:
     print(f"{mission.header['site']}: {len(mission.steps)} steps, "
           f"{mission.end['reason'] if mission.end else 'no end record'}"
           + (f", PTC {last['ptc']:.1f}%" if "ptc" in last else ""))
+    if mission.skipped:
+        print(f"{args.log}: {mission.skipped_summary()}; rendered the rest", file=sys.stderr)
     print(f"figure: {png}")
     return 0
 

@@ -10,17 +10,24 @@ from .bus import BusConfig, ZenohBus
 from .core import PlannerCore
 from .mission import Mission, MissionOptions, MissionResult
 from .mission_log import MissionLog
+from .mission_state import MissionState
 from .site import Site
 from .site_policy import site_policy
 
 
 async def run_mission(site: Site, out: Path, steps: int | None = None,
-                      speedup: float = 1.0) -> MissionResult:
+                      speedup: float = 1.0, resume: bool = False) -> MissionResult:
     """Fly a mission with the boats and Zenoh endpoints of the site's config (``speedup`` is
-    for autopilots that run faster than real time, such as SITL; 1 for real boats)."""
+    for autopilots that run faster than real time, such as SITL; 1 for real boats). With
+    ``resume`` it goes on from the state a killed or stopped run saved in ``out``: the boats
+    are rejoined where they are and the log is continued."""
     out.mkdir(parents=True, exist_ok=True)
+    state = MissionState.load(out) if resume else None
     core = PlannerCore(site, site_policy(site))
-    with MissionLog(out / "mission.jsonl") as mission_log:
+    log_path = out / "mission.jsonl"
+    log = MissionLog.resume(log_path, state.log_bytes) if state else MissionLog(log_path)
+    with log as mission_log:
         async with ZenohBus.open(BusConfig.from_site(site)) as bus, Bridge(area=site.water_area) as bridge:
-            mission = Mission(site, core, bridge, bus, mission_log, MissionOptions(steps=steps, speedup=speedup))
+            options = MissionOptions(steps=steps, speedup=speedup, state_dir=out)
+            mission = Mission(site, core, bridge, bus, mission_log, options, resume=state)
             return await mission.run()

@@ -4,9 +4,16 @@ Start: connect every boat, wait until each is ready, upload the geofence, arm, G
 each step: read positions, fuse the detections received since the last step (each boat's
 latest camera frame) into the shared belief, publish the model, let the team policies choose
 one move per boat (``PlannerCore``), send the waypoints, publish the plan and fleet state, and
-wait until the boats arrive or the step timeout passes. At the end hold (or return home, per
-the site), and write the log's end record. A boat whose link drops is left out of planning
-(its node freed) until it returns. Cancellation (Ctrl-C) holds every boat and flushes the log.
+wait until the boats arrive or the step timeout passes, log the step and save the mission state
+(``planner.mission_state``) so that a killed planner can resume. At the end hold (or return
+home, per the site), and write the log's end record. A boat whose link drops is left out of
+planning (its node freed) until it returns.
+
+End states are honest: ``completed``; ``cancelled (SIGINT)`` / ``cancelled (SIGTERM)`` (the
+command line turns both signals into a cancellation); ``error: <what>`` for any exception,
+including a bridge background task that died. Every one holds the boats still under planner
+control (an error returns them home only where the site says ``return_home_on_error``) and
+writes the end record with the rejected and dropped counts.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,11 +36,13 @@ from .bus import ZenohBus
 from .core import Detection, PlannerCore, StepPlan
 from .messages import FleetMsg, GridInfo, ModelMsg, PlanMsg, PlanTarget, Run, VehicleStatus
 from .mission_log import MissionLog
+from .mission_state import MissionState, model_digest
 from .site import Site
 
 log = logging.getLogger(__name__)
 
 StepObserver = Callable[[StepPlan], dict[str, Any]]
+StateExtras = Callable[[], dict[str, Any]]
 # Modes the planner takes a boat back from (GUIDED again after a link loss); never RTL,
 # MANUAL or AUTO, which mean a failsafe or a person has the boat.
 REJOIN_MODES = ("GUIDED", "HOLD", "LOITER")
@@ -49,6 +59,7 @@ class MissionOptions:
     connect_timeout_s: float = 30.0  # wall seconds to hear every boat
     ready_timeout_s: float = 120.0  # autopilot seconds until each boat can arm
     poll_s: float = 0.02  # wall seconds between arrival checks
+    state_dir: Path | None = None  # where state.npz goes each step (None: not saved)
 
 
 @dataclass
@@ -58,6 +69,7 @@ class MissionResult:
     wall_s: float
     rejected: Counter = field(default_factory=Counter)
     last_plan: StepPlan | None = None
+    edge: dict[str, Any] = field(default_factory=dict)  # rejected/dropped at the links
 
 
 class Mission:
@@ -65,14 +77,28 @@ class Mission:
 
     def __init__(self, site: Site, core: PlannerCore, bridge: Bridge, bus: ZenohBus,
                  mission_log: MissionLog, options: MissionOptions | None = None,
-                 observer: StepObserver | None = None):
+                 observer: StepObserver | None = None, *, resume: MissionState | None = None,
+                 state_extras: StateExtras | None = None):
+        """``resume``: the state a killed or stopped run saved (its belief is restored into
+        ``core`` here and the mission goes on from its next step); ``state_extras``: more
+        arrays to save with each step's state (a simulated world)."""
         self.site, self.core, self.bridge, self.bus = site, core, bridge, bus
         self.log, self.options = mission_log, options or MissionOptions()
         self.observer = observer  # simulated missions add ground truth to the log; never read here
+        self.state_extras = state_extras
         self.run_id = Run.new()
         self.grid_info = GridInfo.from_site_grid(site.geo)
         self.vehicles: dict[int, Vehicle] = {}
         self.rejected: Counter = Counter()
+        self.resumed_from = resume
+        self.runs = [*(resume.runs if resume else []), {"id": self.run_id.id,
+                                                        "started": self.run_id.started}]
+        self.version = resume.version if resume else 0
+        self.steps_done = resume.steps_done if resume else 0
+        if resume is not None:
+            resume.restore_belief(core.belief)
+            core.step = resume.steps_done
+            self.rejected.update(resume.rejected)
         self._seen_seq: dict[str, int] = {}
         self.on_step: Callable[[StepPlan], None] | None = None
 
@@ -86,61 +112,113 @@ class Mission:
         self.vehicles = {v.index: boat for v, boat in zip(self.site.vehicles, found, strict=True)}
 
     async def prepare(self) -> None:
-        """Geofence, ready to arm, arm, GUIDED, on every boat at once."""
+        """Geofence, ready to arm, arm, GUIDED, on every boat at once. A boat that is armed
+        already (a resumed mission) is not armed again."""
         fence = self.site.fence
         ready_s = self.options.ready_timeout_s / self.options.speedup
 
         async def one(boat: Vehicle) -> None:
             await boat.upload_fence(fence.inclusion_rings[0], exclusions=fence.exclusion_rings)
-            await boat.wait_ready_to_arm(timeout=ready_s)
-            await boat.arm(timeout=ready_s)
+            if not boat.state.armed:
+                await boat.wait_ready_to_arm(timeout=ready_s)
+                await boat.arm(timeout=ready_s)
             await boat.set_mode("GUIDED")
 
         await asyncio.gather(*(one(b) for b in self.vehicles.values()))
 
     # -- the loop --------------------------------------------------------------------------------
     async def run(self) -> MissionResult:
-        """Connect, prepare and fly every step; always ends with boats told to hold or return."""
+        """Connect, prepare and fly every step; always ends with boats told to hold (or to
+        return) and an end record, whatever stopped it (see the module doc)."""
         start = time.monotonic()
         steps = self.options.steps or self.site.mission_steps
-        self._write_header(steps)
-        reason, plan, done = "completed", None, 0
+        self._write_start(steps)
+        reason, plan = "completed", None
         try:
-            await self.connect()
-            await self.prepare()
-            for _ in range(steps):
-                plan = await self.step()
-                done += 1
-        except asyncio.CancelledError:
-            reason = "cancelled"
+            plan = await self._until_bridge_fails(self._fly(steps))
+        except asyncio.CancelledError as exc:
+            reason = f"cancelled ({exc.args[0]})" if exc.args and exc.args[0] else "cancelled"
             raise
-        except BridgeError as exc:
-            reason = f"error: {exc}"
+        except BaseException as exc:
+            reason = f"error: {_describe(exc)}"
+            log.error("mission ended by an error: %s", _describe(exc),
+                      exc_info=not isinstance(exc, BridgeError))
             raise
         finally:
             await self._finish(reason)
-            self.log.end(reason=reason, steps=done, wall_s=round(time.monotonic() - start, 3),
-                         rejected=dict(self.rejected))
-        return MissionResult(done, reason, time.monotonic() - start, self.rejected, plan)
+            self.log.end(reason=reason, steps=self.steps_done,
+                         wall_s=round(time.monotonic() - start, 3),
+                         rejected=dict(self.rejected), edge=self.edge_counts())
+        return MissionResult(self.steps_done, reason, time.monotonic() - start, self.rejected,
+                             plan, self.edge_counts())
+
+    async def _fly(self, steps: int) -> StepPlan | None:
+        await self.connect()
+        await self.prepare()
+        plan = None
+        while self.steps_done < steps:
+            plan = await self.step()
+        return plan
+
+    async def _until_bridge_fails(self, flight: Any) -> Any:
+        """Run ``flight``; if a bridge background task dies first, stop it and raise that
+        failure: flying on with a dead watchdog or heartbeat would be flying blind."""
+        wait_failure = getattr(self.bridge, "wait_failure", None)
+        if wait_failure is None:
+            return await flight
+        flying = asyncio.ensure_future(flight)
+        failed = asyncio.ensure_future(wait_failure())
+        try:
+            await asyncio.wait({flying, failed}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in (flying, failed):
+                if not task.done():
+                    task.cancel()
+            # a cancelled flight still runs its cleanup before we hold the boats
+            await asyncio.gather(flying, failed, return_exceptions=True)
+        if flying.done() and not flying.cancelled():
+            return flying.result()
+        failure = getattr(self.bridge, "failure", None) or (
+            failed.exception() if not failed.cancelled() else None)
+        raise BackgroundFailure(f"a bridge background task failed: {_describe(failure)}")
 
     async def step(self) -> StepPlan:
-        """One planning step, start to arrival."""
+        """One planning step, start to arrival, logged and saved."""
         planned = time.time()
         present = np.array([self._plannable(self.vehicles[i]) for i in range(len(self.site.vehicles))])
         latlon = self._positions()
         frames = self._drain_detections()
         plan = self.core.plan(latlon, present, frames)
         self.rejected.update(plan.rejected)
-        version = plan.step + 1
+        version = self.version + 1
         self.bus.publish_model(self._model_msg(plan, version))
         sent = await self._send_waypoints(plan)
         self.bus.publish_plan(self._plan_msg(plan, version))
         self.bus.publish_fleet(self._fleet_msg(plan, version))
         arrived = await self._wait_arrival(plan, sent)
         self._write_step(plan, version, frames, sent, arrived, planned)
+        self.version, self.steps_done = version, self.steps_done + 1
+        self._save_state()
         if self.on_step is not None:
             self.on_step(plan)
         return plan
+
+    def edge_counts(self) -> dict[str, Any]:
+        """What the links refused or dropped so far: MAVLink (bridge) and Zenoh (bus)."""
+        return {"mavlink_rejected": dict(getattr(self.bridge, "rejected", {})),
+                "zenoh_rejected": dict(self.bus.rejected),
+                "zenoh_dropped": int(self.bus.dropped)}
+
+    def _save_state(self) -> None:
+        if self.options.state_dir is None:
+            return
+        extras = self.state_extras() if self.state_extras is not None else {}
+        MissionState.capture(
+            self.core.belief, steps_done=self.steps_done, version=self.version, runs=self.runs,
+            log_bytes=self.log.bytes_written, rejected=Counter(self.rejected), extras=extras,
+            meta={"site": self.site.name, "shape": list(self.core.grid.shape),
+                  "vehicles": list(self.site.vehicle_ids)},
+        ).save(self.options.state_dir)
 
     def _positions(self) -> np.ndarray:
         """(N, 2) last known lat/lon of every boat (its home cell if none was ever heard)."""
@@ -223,8 +301,12 @@ class Mission:
 
     async def _finish(self, reason: str) -> None:
         """Hold (or return home) every boat still under planner control; never raises. A boat
-        a person or a failsafe took (MANUAL, RTL, AUTO) keeps the mode it is in."""
-        home = self.site.return_home and reason == "completed"
+        a person or a failsafe took (MANUAL, RTL, AUTO) keeps the mode it is in. Boats go
+        home only after a completed mission (``return_home``) or, where the site asks for it
+        (``return_home_on_error``), after an error; a cancelled mission always holds."""
+        mission = self.site.config.mission
+        home = ((reason == "completed" and mission.return_home)
+                or (reason.startswith("error") and mission.return_home_on_error))
 
         async def one(boat: Vehicle) -> None:
             with contextlib.suppress(BridgeError, asyncio.TimeoutError):
@@ -264,7 +346,14 @@ class Mission:
                 mode=s.mode, armed=s.armed, battery=_battery(s)))
         return FleetMsg.build(run=self.run_id, version=version, step=plan.step, vehicles=statuses)
 
-    def _write_header(self, steps: int) -> None:
+    def _write_start(self, steps: int) -> None:
+        """The header of a new log, or a resume record in a continued one."""
+        if self.resumed_from is not None:
+            self.log.resumed(run=self.run_id.id, started=self.run_id.started,
+                             from_step=self.steps_done, version=self.version, steps=steps,
+                             model_digest=model_digest(self.core.belief),
+                             runs=[r["id"] for r in self.runs])
+            return
         grid = self.core.grid
         self.log.header(
             site=self.site.name, site_file=str(self.site.path), run=self.run_id.id,
@@ -286,10 +375,24 @@ class Mission:
             present=plan.present.tolist(), sent=sent.tolist(), arrived=arrived,
             detections={self.site.vehicles[i].id: len(d) for i, d in frames.items()},
             accepted=plan.accepted, rejected=dict(plan.rejected),
-            model_total=int(self.core.belief.model[0, :-1].sum()), **truth,
+            model_total=int(self.core.belief.model[0, :-1].sum()),
+            model_digest=model_digest(self.core.belief), run=self.run_id.id,
+            edge=self.edge_counts(), **truth,
         )
 
 
 def _battery(state: Any) -> float | None:
     pct = state.battery_remaining_pct
     return None if pct is None or pct < 0 else float(pct)
+
+
+class BackgroundFailure(RuntimeError):
+    """A background task the mission relies on (the bridge's heartbeat or watchdog) died."""
+
+
+def _describe(exc: BaseException | None) -> str:
+    """One line for an end record: the exception's type and message."""
+    if exc is None:
+        return "unknown failure"
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

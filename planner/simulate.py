@@ -32,6 +32,7 @@ from .bus import BusConfig, DetectionPublisher, ZenohBus, open_session
 from .core import PlannerCore
 from .mission import Mission, MissionOptions, MissionResult
 from .mission_log import MissionLog
+from .mission_state import MissionState
 from .site import Site
 from .site_policy import site_policy
 
@@ -47,6 +48,7 @@ class SimOptions:
     camera_period_s: float = 2.0
     gps_fix_delay_s: float = 20.0
     free_ports: bool = False  # pick free loopback ports instead of the site's (tests)
+    resume: bool = False  # continue the mission whose state.npz and log are in ``out``
 
 
 @dataclass
@@ -66,6 +68,7 @@ class SimReport:
     rejected: dict[str, int]
     log: str
     png: str | None = None
+    edge: dict[str, Any] = dataclasses.field(default_factory=dict)  # link rejects and drops
 
     def summary(self) -> str:
         return (f"{self.site}: {self.steps} steps ({self.reason}) in {self.wall_s:.1f} s wall; "
@@ -96,11 +99,16 @@ def _gcs_port(address: str) -> int:
 class SimulatedFleet:
     """The boats, their cameras and the trash world of one simulated mission."""
 
-    def __init__(self, site: Site, options: SimOptions, endpoints: list[str]):
+    def __init__(self, site: Site, options: SimOptions, endpoints: list[str],
+                 saved: dict[str, np.ndarray] | None = None):
+        """``saved``: a :meth:`snapshot` to go on from (a resumed mission)."""
         self.site, self.options, self.endpoints = site, options, endpoints
         self.world = FieldWorld.for_site(site)
         self.world.reset(options.seed)
         self.rng = np.random.default_rng(options.seed + 1)
+        self._start_positions: list[tuple[float, float]] | None = None
+        if saved:
+            self._restore(saved)
         self.boats: list[SitlBoat] = []
         self._task: asyncio.Task | None = None
         self._session: Any = None
@@ -108,8 +116,7 @@ class SimulatedFleet:
 
     async def start(self) -> None:
         for i, v in enumerate(self.site.vehicles):
-            r, c = self.site.deploy_cells[i]
-            home = tuple(float(x) for x in self.site.geo.cell_to_latlon(r, c))
+            home = self._start_position(i)
             params = BoatParams(cruise_speed_m_s=v.speed_mps,
                                 acceptance_radius_m=0.2 * self.site.cell_size_m)
             boat = SitlBoat(v.sysid, home, gcs_port=_gcs_port(v.mavlink),
@@ -141,6 +148,25 @@ class SimulatedFleet:
                 if boat.link_up:  # out of radio range: no camera frames either
                     pub.publish(self.world.detect(lat, lon, v.camera_radius_m, self.rng))
 
+    def _start_position(self, i: int) -> tuple[float, float]:
+        """A boat's deployment cell, or where it was when the mission was stopped."""
+        if self._start_positions is not None:
+            return self._start_positions[i]
+        r, c = self.site.deploy_cells[i]
+        return tuple(float(x) for x in self.site.geo.cell_to_latlon(r, c))
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """The simulated world for the mission state: trash, camera noise stream, boats."""
+        world = {f"world.{k}": v for k, v in self.world.snapshot().items()}
+        return {**world, "camera_rng": np.array(json.dumps(self.rng.bit_generator.state)),
+                "boat_positions": np.array([b.position for b in self.boats], float)}
+
+    def _restore(self, saved: dict[str, np.ndarray]) -> None:
+        self.world.restore({k.removeprefix("world."): v for k, v in saved.items()
+                            if k.startswith("world.")})
+        self.rng.bit_generator.state = json.loads(str(saved["camera_rng"]))
+        self._start_positions = [(float(a), float(b)) for a, b in saved["boat_positions"]]
+
     def truth(self, _plan: Any) -> dict[str, Any]:
         """Ground truth for the log (the planner never reads it)."""
         counts = self.world.counts()
@@ -165,25 +191,29 @@ class SimulatedFleet:
 async def simulate(site: Site, options: SimOptions, policy: Policy | None = None,
                    on_step: Callable[[Any], None] | None = None,
                    mission_hook: Callable[[Mission, SimulatedFleet], None] | None = None) -> SimReport:
-    """Run one simulated mission end to end; writes mission.jsonl, report.json and a PNG."""
+    """Run one simulated mission end to end; writes mission.jsonl, state.npz, report.json and a
+    PNG into ``options.out``. With ``options.resume`` it goes on from the state saved there."""
     if options.free_ports:
         site, endpoints = on_free_ports(site)
     else:
-        endpoints = list(site.zenoh.endpoints) or [f"tcp/127.0.0.1:{free_port()}"]
+        endpoints = list(site.zenoh.listen) or [f"tcp/127.0.0.1:{free_port()}"]
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
+    state = MissionState.load(out) if options.resume else None
     policy = policy or site_policy(site, seed=options.seed)
-    fleet = SimulatedFleet(site, options, endpoints)
+    fleet = SimulatedFleet(site, options, endpoints, saved=state.extras if state else None)
     core = PlannerCore(site, policy)
     bus_config = BusConfig.from_site(site, listen=endpoints, connect=[])
     start = time.monotonic()
-    with MissionLog(out / "mission.jsonl") as mission_log:
+    result: MissionResult | None = None
+    with _open_log(out / "mission.jsonl", state) as mission_log:
         async with ZenohBus.open(bus_config) as bus, Bridge(area=site.water_area) as bridge:
             await fleet.start()
             try:
                 mission = Mission(site, core, bridge, bus, mission_log,
-                                  MissionOptions(speedup=options.speedup, steps=options.steps),
-                                  observer=fleet.truth)
+                                  MissionOptions(speedup=options.speedup, steps=options.steps,
+                                                 state_dir=out),
+                                  observer=fleet.truth, resume=state, state_extras=fleet.snapshot)
                 mission.on_step = on_step
                 if mission_hook is not None:
                     mission_hook(mission, fleet)
@@ -191,6 +221,11 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
             finally:
                 await fleet.stop()
     return _report(site, policy, core, fleet, result, out, time.monotonic() - start)
+
+
+def _open_log(path: Path, state: MissionState | None) -> MissionLog:
+    """A new log, or the old one cut back to what ``state`` covers."""
+    return MissionLog.resume(path, state.log_bytes) if state is not None else MissionLog(path)
 
 
 def _report(site: Site, policy: Policy, core: PlannerCore, fleet: SimulatedFleet,
@@ -205,6 +240,7 @@ def _report(site: Site, policy: Policy, core: PlannerCore, fleet: SimulatedFleet
         ptc=100.0 * world.collected / world.total, mse_paper=float(mse_paper(truth, model)),
         mse_plain=float(mse_plain(truth, model)), total=world.total, collected=world.collected,
         wall_s=wall_s, rejected=dict(result.rejected), log=str(out / "mission.jsonl"),
+        edge=result.edge,
     )
     report.png = str(render_mission(out / "mission.jsonl", out / "mission.png"))
     (out / "report.json").write_text(json.dumps(dataclasses.asdict(report), indent=2) + "\n")

@@ -230,7 +230,8 @@ class MissionConfig(_Strict):
     step_timeout_s: float | None = Field(
         None, gt=0.0, le=7200.0, description="give up waiting for a move after this (default 2x)"
     )
-    return_home: bool = False
+    return_home: bool = False  # RTL after a completed mission (otherwise the boats hold)
+    return_home_on_error: bool = False  # RTL when the mission ends by an error (default: hold)
 
     @model_validator(mode="after")
     def _timeout_not_shorter(self) -> MissionConfig:
@@ -243,8 +244,10 @@ class MissionConfig(_Strict):
 
 
 class ZenohConfig(_Strict):
-    """Zenoh session settings. ``endpoints`` are the ones to connect to; ``listen`` the ones
-    to listen on. Multicast scouting is off unless asked for: endpoints are explicit."""
+    """Zenoh session settings of the planner. ``listen``: where the planner listens (boats and
+    viewers connect there; ``trashfleet sim`` uses it with ``--site-ports``); ``endpoints``:
+    what the planner connects to (a field router). Multicast scouting is off unless asked
+    for: endpoints are explicit."""
 
     mode: Literal["peer", "client", "router"] = "peer"
     endpoints: list[ZenohEndpoint] = Field(default_factory=list)

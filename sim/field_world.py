@@ -38,6 +38,7 @@ projection maths is repeated here. This module does no I/O and imports nothing f
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol
@@ -214,6 +215,24 @@ class FieldWorld:
         self._wind = self._trash.wind[0].copy()
         self._source = self._trash.source[0].copy()
         self._t = 0.0
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """The whole world state as plain arrays (a resumed simulated mission restores it)."""
+        return {"pos": self._pos.copy(), "alive": self._alive.copy(),
+                "fluct": self._fluct.copy(), "wind": self._wind.copy(),
+                "source": self._source.copy(), "t": np.array(self._t),
+                "rng": np.array(json.dumps(self._rng.bit_generator.state))}
+
+    def restore(self, snapshot: dict[str, np.ndarray]) -> None:
+        """Go back to a :meth:`snapshot` of a world on the same grid."""
+        self._pos = np.array(snapshot["pos"], float)
+        self._alive = np.array(snapshot["alive"], bool)
+        self._fluct = np.array(snapshot["fluct"], np.float32)
+        self._wind = np.array(snapshot["wind"], float)
+        self._source = np.array(snapshot["source"], np.int64)
+        self._t = float(snapshot["t"])
+        self._rng = np.random.default_rng()
+        self._rng.bit_generator.state = json.loads(str(snapshot["rng"]))
 
     def advance(self, dt_seconds: float) -> None:
         """Let the trash drift for ``dt_seconds`` (see the module doc for the time rule)."""

@@ -1,0 +1,133 @@
+"""What a mission writes each step so that a killed planner can resume: ``state.npz``.
+
+After every step record reaches the log (flushed and fsynced), the mission saves its state
+next to it: the shared belief (model and its history, coverage, trails), the planner's step
+counter, the last model version, the run ids so far (the lineage: each resume is a new planner
+run), the rejected counts, and the byte length of the log up to and including that step's
+record. The file is written to a temporary name, fsynced and renamed over the old one, so at
+any instant ``state.npz`` is one whole step's state (a kill mid-write leaves the previous one).
+
+Resuming (``trashfleet run --resume`` / ``sim --resume``) loads it, cuts the log back to the
+recorded length (a step record written after the last saved state, or a line cut by the kill,
+is removed: that step is planned again, so no step is lost or logged twice), and goes on from
+the next step. Simulated missions add their world (trash, boats) under ``extras``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim import SharedBelief
+
+FORMAT = "trashfleet-mission-state/1"
+STATE_FILE = "state.npz"
+_BELIEF_ARRAYS = ("_models", "coverage", "covered_count", "trail")
+
+
+class MissionStateError(ValueError):
+    """A state file that cannot be resumed from (names the file and what is wrong)."""
+
+
+@dataclass
+class MissionState:
+    """One step's durable state (see the module doc)."""
+
+    steps_done: int  # step records in the log (the next step's index)
+    version: int  # model version of the last step (0 before the first)
+    runs: list[dict[str, Any]]  # [{"id", "started"}, ...], oldest first
+    log_bytes: int
+    belief: dict[str, np.ndarray]
+    belief_head: int
+    rejected: Counter = field(default_factory=Counter)
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)  # e.g. site name, shape: checked on load
+
+    # -- from and into the live objects -------------------------------------------------------
+    @classmethod
+    def capture(cls, belief: SharedBelief, **fields: Any) -> MissionState:
+        """A copy of ``belief``'s arrays plus the given fields."""
+        arrays = {name: np.array(getattr(belief, name)) for name in _BELIEF_ARRAYS}
+        return cls(belief=arrays, belief_head=int(belief._head), **fields)
+
+    def restore_belief(self, belief: SharedBelief) -> None:
+        """Write the saved arrays into ``belief`` (same grid and fleet: checked)."""
+        for name in _BELIEF_ARRAYS:
+            have, saved = getattr(belief, name), self.belief[name]
+            if have.shape != saved.shape or have.dtype != saved.dtype:
+                raise MissionStateError(
+                    f"saved belief array {name} is {saved.dtype}{list(saved.shape)}, this site "
+                    f"needs {have.dtype}{list(have.shape)}: the state is from another site or fleet")
+            np.copyto(have, saved)
+        belief._head = self.belief_head
+
+    # -- file ----------------------------------------------------------------------------------
+    def save(self, folder: Path) -> Path:
+        """Write ``folder/state.npz`` atomically and durably."""
+        path = Path(folder) / STATE_FILE
+        tmp = path.with_name(path.name + ".tmp")
+        header = {"format": FORMAT, "steps_done": self.steps_done, "version": self.version,
+                  "runs": self.runs, "log_bytes": self.log_bytes,
+                  "belief_head": self.belief_head, "rejected": dict(self.rejected),
+                  "meta": self.meta, "extras": sorted(self.extras)}
+        arrays = {f"belief.{k}": v for k, v in self.belief.items()}
+        arrays.update({f"extra.{k}": np.asarray(v) for k, v in self.extras.items()})
+        with open(tmp, "wb") as f:
+            np.savez(f, header=np.array(json.dumps(header)), **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+        return path
+
+    @classmethod
+    def load(cls, folder: Path) -> MissionState:
+        """Read ``folder/state.npz``; MissionStateError says what is missing or wrong."""
+        path = Path(folder) / STATE_FILE
+        if not path.is_file():
+            raise MissionStateError(f"no {STATE_FILE} in {folder}: nothing to resume (a mission "
+                                    "writes it after its first step)")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                header = json.loads(str(data["header"]))
+                belief = {k.removeprefix("belief."): data[k] for k in data.files
+                          if k.startswith("belief.")}
+                extras = {k.removeprefix("extra."): data[k] for k in data.files
+                          if k.startswith("extra.")}
+        except (OSError, ValueError, KeyError) as exc:
+            raise MissionStateError(f"{path} is not a readable mission state ({exc})") from None
+        if header.get("format") != FORMAT or set(belief) != set(_BELIEF_ARRAYS):
+            raise MissionStateError(f"{path}: expected a {FORMAT} file with the belief arrays "
+                                    f"{list(_BELIEF_ARRAYS)}")
+        return cls(steps_done=int(header["steps_done"]), version=int(header["version"]),
+                   runs=list(header["runs"]), log_bytes=int(header["log_bytes"]),
+                   belief=belief, belief_head=int(header["belief_head"]),
+                   rejected=Counter(header["rejected"]), extras=extras, meta=header["meta"])
+
+
+def model_digest(belief: SharedBelief) -> str:
+    """A short hash of the model and coverage now: logged per step, so a resume can be checked
+    against the last step before a kill."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(belief.model[0, :-1]).tobytes())
+    h.update(np.ascontiguousarray(belief.coverage[0, :-1]).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename durable (POSIX: the directory entry lives in the directory)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return  # e.g. a platform without directory fds: the rename is still atomic
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
