@@ -141,8 +141,11 @@ class Mission:
             raise
         except BaseException as exc:
             reason = f"error: {_describe(exc)}"
-            log.error("mission ended by an error: %s", _describe(exc),
-                      exc_info=not isinstance(exc, BridgeError))
+            # A bridge error (a port in use, a boat that never answered) is the caller's to
+            # report in one line; anything else is a bug and gets its traceback here.
+            expected = isinstance(exc, BridgeError)
+            log.log(logging.INFO if expected else logging.ERROR, "mission ended by an error: %s",
+                    _describe(exc), exc_info=not expected)
             raise
         finally:
             await self._finish(reason)

@@ -144,3 +144,79 @@ def test_sim_and_replay_errors_are_one_line(tmp_path, capsys) -> None:
     log.write_text("not json\n")
     assert cli.main(["replay", str(log)]) == 2
     assert "m.jsonl:1" in capsys.readouterr().err
+
+
+# -- mission commands: one-line errors for what a user can fix --------------------------------
+POND = __import__("pathlib").Path(__file__).parent / "fixtures_site" / "mission_pond.yaml"
+
+
+def _pond_on_ports(tmp_path, zenoh_port: int, mavlink_port: int):
+    """The test pond with the planner listening on ``zenoh_port`` and boat 1 on ``mavlink_port``."""
+    text = POND.read_text().replace('endpoints: ["tcp/127.0.0.1:7457"]',
+                                    f'listen: ["tcp/127.0.0.1:{zenoh_port}"]')
+    text = text.replace("udpin:127.0.0.1:14650", f"udpin:127.0.0.1:{mavlink_port}")
+    site = tmp_path / "pond.yaml"
+    site.write_text(text)
+    return site
+
+
+def _free_port(kind: int) -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_sim_on_a_zenoh_port_in_use_is_one_line_exit_2(tmp_path, capsys):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        site = _pond_on_ports(tmp_path, taken.getsockname()[1], _free_port(socket.SOCK_DGRAM))
+        status = cli.main(["sim", "--site", str(site), "--site-ports", "--steps", "2",
+                           "--no-progress", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2
+    assert len(err) == 1 and err[0].startswith("trashfleet sim: error: Zenoh:")
+    assert "Address already in use" in err[0] and "planner.log" in err[0]
+
+
+def test_sim_on_a_mavlink_port_in_use_is_one_line_exit_2(tmp_path, capsys):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        site = _pond_on_ports(tmp_path, _free_port(socket.SOCK_STREAM), taken.getsockname()[1])
+        status = cli.main(["sim", "--site", str(site), "--site-ports", "--steps", "2",
+                           "--no-progress", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2, err
+    assert len(err) == 1 and "Address already in use" in err[0], err
+    log = (tmp_path / "run" / "mission.jsonl").read_text().splitlines()
+    assert json.loads(log[-1])["reason"].startswith("error: ")  # the end record says why
+
+
+def test_resume_without_a_saved_state_is_one_line_exit_2(tmp_path, capsys):
+    status = cli.main(["sim", "--resume", str(tmp_path), "--site", str(POND), "--no-progress"])
+    assert status == 2
+    assert "no state.npz there" in capsys.readouterr().err
+
+
+def test_replay_renders_the_valid_part_of_a_cut_log_and_says_what_it_skipped(tmp_path, capsys):
+    from planner.mission_log import MissionLog
+
+    path = tmp_path / "mission.jsonl"
+    with MissionLog(path) as log:
+        log.header(site="pond", mask=["0110", "1111"], vehicles=[{"id": "a", "team": "scout"}],
+                   steps=10, policy="greedy")
+        for step in range(3):
+            log.step(step=step, nodes=[[1, step]], targets=[[1, step + 1]], present=[True])
+    with open(path, "ab") as f:
+        f.write(b'{"type": "step", "step": 3, "no')
+    assert cli.main(["replay", str(path), "--png", str(tmp_path / "m.png")]) == 0
+    captured = capsys.readouterr()
+    assert "pond: 3 steps, no end record" in captured.out
+    assert "skipped 1 unreadable line (5: cut short" in captured.err
+    assert (tmp_path / "m.png").stat().st_size > 1000
