@@ -43,7 +43,18 @@ from shapely.ops import unary_union
 from sim.config import CLEANER, SCOUT, Fleet
 from sim.grid import Grid
 
+from .site_memory import (
+    MEMORY_LIMIT_ENV,
+    MemoryEstimate,
+    SiteMeasures,
+    estimate_memory,
+    format_bytes,
+    largest_camera_radius,
+    memory_limit,
+    smallest_cell_size,
+)
 from .site_schema import (
+    SHIPPED_PREFIX,
     AreaConfig,
     DeployConfig,
     PolicyConfig,
@@ -452,6 +463,11 @@ class AreaFence:
         return self._shrunk[margin_m]
 
 
+def metres_to_cells(metres: float, cell_size_m: float) -> float:
+    """A distance in cells: not rounded, only cleaned to 9 decimals (0.3 / 0.1 is 3.0)."""
+    return round(float(metres) / float(cell_size_m), 9)
+
+
 def grid_shape(bounds_utm: tuple[float, float, float, float], cell_size_m: float) -> tuple[int, int]:
     """(H, W) cells covering a UTM bounding box (at least 2 x 2, as sim.grid.Grid needs)."""
     minx, miny, maxx, maxy = bounds_utm
@@ -513,7 +529,7 @@ class SiteGrid:
 
     def metres_to_cells(self, metres: float) -> float:
         """A distance in cells (float, see the module doc on rounding)."""
-        return round(float(metres) / self.cell_size_m, 9)
+        return metres_to_cells(metres, self.cell_size_m)
 
     # -- UTM <-> cell ----------------------------------------------------------------------------
     def cell_to_utm(self, row: Any, col: Any) -> tuple[Any, Any]:
@@ -705,9 +721,18 @@ class Site:
         return self.config.zenoh.key_prefix or f"trashfleet/{self.name}"
 
 
-def load_site(path: str | Path) -> Site:
-    """Read, validate and build a site; raises :class:`SiteConfigError` listing all problems."""
+def load_site(path: str | Path, memory_limit_bytes: int | str | None = None) -> Site:
+    """Read, validate and build a site; raises :class:`SiteConfigError` listing all problems.
+
+    A site whose estimated memory (:func:`estimate_site_memory`, checked before the grid is
+    built) is over ``memory_limit_bytes`` is refused; None means $TRASHFLEET_SITE_MEMORY_LIMIT
+    or 2 GiB (:func:`planner.site_memory.memory_limit`), 0 means no limit.
+    """
     path = Path(path)
+    try:
+        limit = memory_limit(memory_limit_bytes)
+    except ValueError as exc:
+        raise SiteConfigError(path, [Problem((), str(exc))]) from None
     try:
         text = path.read_text()
     except OSError as exc:
@@ -720,15 +745,15 @@ def load_site(path: str | Path) -> Site:
         for err in exc.errors():
             _pydantic_problem(err, report)
         raise SiteConfigError(path, report.problems) from None
-    site = _build(path, config, report)
+    site = _build(path, config, report, limit)
     if report or site is None:
         raise SiteConfigError(path, report.problems)
     return site
 
 
-def _build(path: Path, config: SiteConfig, report: _Report) -> Site | None:
+def _build(path: Path, config: SiteConfig, report: _Report, limit: int) -> Site | None:
     _check_fleet_ids(config, report)
-    geo = _build_grid(config, path.parent, report)
+    geo = _build_grid(config, path.parent, report, limit)
     deploy = _deploy_cells(config.deploy, geo, len(config.fleet), report) if geo else None
     if report or geo is None or deploy is None:
         return None
@@ -755,7 +780,19 @@ def _check_fleet_ids(config: SiteConfig, report: _Report) -> None:
             first.setdefault(value, i)
 
 
-def _build_grid(config: SiteConfig, base_dir: Path, report: _Report) -> SiteGrid | None:
+def _build_grid(config: SiteConfig, base_dir: Path, report: _Report,
+                limit: int = 0) -> SiteGrid | None:
+    shapes = _checked_shapes(config, base_dir, report)
+    if shapes is None:
+        return None
+    area, holes = shapes
+    return _grid_or_report(area, holes, config, report, _measures(area, holes, config, base_dir),
+                           limit)
+
+
+def _checked_shapes(config: SiteConfig, base_dir: Path,
+                    report: _Report) -> tuple[BaseGeometry, list[BaseGeometry]] | None:
+    """The area and its valid holes in lon/lat, or None (with the problems reported)."""
     mark = report.mark()
     shapes = _load_shapes(config.area, base_dir, report)
     if shapes.area is None:
@@ -768,7 +805,7 @@ def _build_grid(config: SiteConfig, base_dir: Path, report: _Report) -> SiteGrid
     holes = [h for h in (_checked_hole(h, shapes.area, report) for h in shapes.holes) if h]
     if report.added_since(mark):
         return None
-    return _grid_or_report(shapes.area, holes, config, report)
+    return shapes.area, holes
 
 
 def _checked_hole(hole: tuple[Loc, str, BaseGeometry], area: BaseGeometry,
@@ -784,13 +821,14 @@ def _checked_hole(hole: tuple[Loc, str, BaseGeometry], area: BaseGeometry,
 
 
 def _grid_or_report(area: BaseGeometry, holes: list[BaseGeometry], config: SiteConfig,
-                    report: _Report) -> SiteGrid | None:
-    c = area.centroid  # size check before allocating the mask
-    to_utm = Transformer.from_crs("EPSG:4326", f"EPSG:{utm_epsg(c.x, c.y)}", always_xy=True)
-    h, w = grid_shape(_map_coords(area, to_utm).bounds, config.cell_size_m)
+                    report: _Report, measures: SiteMeasures, limit: int = 0) -> SiteGrid | None:
+    # size checks before allocating the mask, the tables or anything else that grows
+    h, w = grid_shape(measures.bounds_utm, config.cell_size_m)
     if h * w > MAX_GRID_CELLS:
         report.add(("cell_size_m",), f"the grid would be {h} x {w} cells; expected at most "
                                      f"{MAX_GRID_CELLS} (a larger cell_size_m or a smaller area)")
+        return None
+    if limit and not _memory_fits(measures, config, limit, report):
         return None
     geo = SiteGrid(area, holes, config.cell_size_m, name=config.name)
     if not geo.mask.any():
@@ -798,6 +836,107 @@ def _grid_or_report(area: BaseGeometry, holes: list[BaseGeometry], config: SiteC
                               f"cells {config.cell_size_m} m); expected at least one water cell")
         return None
     return geo
+
+
+# -- memory ------------------------------------------------------------------------------------
+def estimate_site_memory(config: SiteConfig, base_dir: str | Path = ".") -> MemoryEstimate:
+    """The memory a site will take, table by table (see :mod:`planner.site_memory`), from its
+    config alone: no grid, mask or table is built. ``base_dir`` resolves the area's files and
+    checkpoints (the YAML file's folder). Raises :class:`SiteConfigError` if the area cannot
+    be read."""
+    base_dir = Path(base_dir)
+    report = _Report(None)
+    shapes = _checked_shapes(config, base_dir, report)
+    if shapes is None:
+        raise SiteConfigError(base_dir, report.problems)
+    return estimate_memory(_measures(*shapes, config, base_dir), config.cell_size_m)
+
+
+def _measures(area: BaseGeometry, holes: list[BaseGeometry], config: SiteConfig,
+              base_dir: Path) -> SiteMeasures:
+    """The few numbers the estimate needs, from polygons only (cheap at any cell size)."""
+    c = area.centroid
+    to_utm = Transformer.from_crs("EPSG:4326", f"EPSG:{utm_epsg(c.x, c.y)}", always_xy=True)
+    area_utm = _map_coords(area, to_utm)
+    water = area_utm.difference(unary_union([_map_coords(h, to_utm) for h in holes])) \
+        if holes else area_utm
+    box = shapely.box(*area_utm.bounds)
+    land = box.difference(water)
+    inland = 0.0
+    if land.area > 0:  # within a cell size is plenty for an estimate
+        circle = shapely.maximum_inscribed_circle(land, tolerance=config.cell_size_m)
+        inland = float(circle.length)  # the circle is returned as centre -> edge line
+    fleet = sorted(enumerate(config.fleet), key=lambda iv: TEAM_CODES[iv[1].team])
+    return SiteMeasures(
+        bounds_utm=tuple(area_utm.bounds),
+        water_m2=float(water.area),
+        shore_m=float(water.length),
+        inland_m=inland,
+        camera_radius_m=tuple(v.camera_radius_m for _, v in fleet),
+        cells_per_step=tuple(v.cells_per_step or DEFAULT_CELLS_PER_STEP[v.team] for _, v in fleet),
+        water_paths=any(_reads_sailing_distances(ref, base_dir) for ref in _policy_refs(config)),
+        dddql=any(_is_dddql(ref) for ref in _policy_refs(config)),
+        vehicle_index=tuple(i for i, _ in fleet),
+    )
+
+
+def _policy_refs(config: SiteConfig) -> list[str]:
+    return [ref for ref in (config.policy.scout, config.policy.cleaner) if ref is not None]
+
+
+def _is_dddql(ref: str) -> bool:
+    return ref.startswith(SHIPPED_PREFIX) or is_checkpoint_ref(ref) or ref == "dddql"
+
+
+def _reads_sailing_distances(ref: str, base_dir: Path) -> bool:
+    """Whether a team's DDDQL network was trained with sailing-distance hints (they need the
+    all-pairs water path table), from the checkpoint's JSON sidecar; an unreadable sidecar
+    counts as yes, so that the estimate errs on the safe side."""
+    if not _is_dddql(ref):
+        return False
+    if ref.startswith(SHIPPED_PREFIX):
+        from policies.dddql.checkpoint import SHIPPED_DIR  # torch: already loaded by the schema
+
+        sidecar = SHIPPED_DIR / f"{ref.removeprefix(SHIPPED_PREFIX)}.json"
+    elif is_checkpoint_ref(ref):
+        sidecar = (base_dir / ref).with_suffix(".json")
+    else:
+        return True  # bare "dddql": the policy's default checkpoint, whatever it is
+    try:
+        scalar_set = json.loads(sidecar.read_text())["network"]["scalar_set"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return True
+    from policies.dddql.features import SET_HINTS
+
+    return any(h.endswith("-sailing") for h in SET_HINTS.get(scalar_set, ("?-sailing",)))
+
+
+def _memory_fits(measures: SiteMeasures, config: SiteConfig, limit: int,
+                 report: _Report) -> bool:
+    """Report (and return False) a site whose estimated peak is over ``limit``, naming the
+    largest table and what to change."""
+    estimate = estimate_memory(measures, config.cell_size_m)
+    if estimate.peak_bytes <= limit:
+        return True
+    part = estimate.largest()
+    size = estimate.parts[part] + estimate.scratch.get(part, 0)
+    fixes = []
+    cell = smallest_cell_size(measures, config.cell_size_m, limit)
+    if cell is not None:
+        fixes.append(f"cell_size_m >= {cell:g} (now {config.cell_size_m:g})")
+    loc: Loc = ("cell_size_m",)
+    if part == "vision discs":
+        widest = max(range(len(measures.camera_radius_m)), key=lambda i: measures.camera_radius_m[i])
+        loc = ("fleet", measures.vehicle_index[widest], "camera_radius_m")
+        cap = largest_camera_radius(measures, config.cell_size_m, limit)
+        if cap is not None:
+            fixes.insert(0, f"camera_radius_m <= {cap:g} (now up to "
+                            f"{measures.camera_radius_m[widest]:g})")
+    fixes.append("a smaller area")
+    report.add(loc, f"the site needs about {format_bytes(estimate.peak_bytes)} "
+                    f"({part}: {format_bytes(size)}, {estimate.details.get(part, '')}), over the "
+                    f"{format_bytes(limit)} limit (${MEMORY_LIMIT_ENV}): use {', or '.join(fixes)}")
+    return False
 
 
 def _deploy_cells(deploy: DeployConfig, geo: SiteGrid, n_vehicles: int,

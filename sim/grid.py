@@ -182,6 +182,37 @@ class Grid:
         return water_path_table(self.move_table(1), self.water_flat, index, step_lengths), index
 
 
+# -- sizes (for estimating a site's memory before any table is built) -------------------------
+INDEX_BYTES = np.dtype(np.int64).itemsize  # move and disc tables hold int64 flat indices
+# _build_move_table's scratch beside the table: rows, cols, r, c (int64) and a few bool masks
+MOVE_BUILD_SCRATCH_PER_CELL = 4 * INDEX_BYTES + 4
+# _build_disc_table's scratch beside the table, per (cell, disc offset): r, c, r*w + c (int64)
+# and the inside mask, all alive when np.where makes the table
+DISC_BUILD_SCRATCH_PER_ENTRY = 3 * INDEX_BYTES + 1
+
+
+def move_table_bytes(n_cells: int) -> int:
+    """Bytes of one :meth:`Grid.move_table` (one per distinct speed, kept by the grid)."""
+    return n_cells * N_ACTIONS * INDEX_BYTES
+
+
+def disc_size(radius: float) -> int:
+    """How many offsets :meth:`Grid.disc_offsets` has for ``radius``, counted per row in O(r)
+    instead of building the (2r + 1)^2 square (a 1000-cell radius would take 64 MB)."""
+    r = int(np.floor(radius))
+    dr = np.arange(-r, r + 1)
+    half = np.floor(np.sqrt(np.maximum(radius**2 - dr**2, 0.0))).astype(np.int64)
+    # sqrt may round a perfect square down or up by one ulp: settle each row on integers
+    half += ((half + 1) ** 2 + dr**2 <= radius**2).astype(np.int64)
+    half -= (half**2 + dr**2 > radius**2).astype(np.int64)
+    return int((2 * half + 1).sum())
+
+
+def disc_table_bytes(n_cells: int, radius: float) -> int:
+    """Bytes of one :meth:`Grid.disc_table` (one per distinct radius, kept by the grid)."""
+    return n_cells * disc_size(radius) * INDEX_BYTES
+
+
 def _build_move_table(mask: np.ndarray, speed: int) -> np.ndarray:
     h, w = mask.shape
     rows, cols = np.divmod(np.arange(h * w), w)
@@ -235,6 +266,33 @@ SHORE_LOOKUP_REACH = 1.5  # land cells next to water get a table: a drift step s
 # A corner counts as strictly nearest only with this margin (distance), so a point a
 # rounding error outside its sub-square still has the same nearest centre.
 SHORE_LOOKUP_MARGIN = 1e-6
+# _build_shore_candidates keeps Python lists for every cell until the table is filled: a
+# list and an array per cell (~150 B) plus ~24 B per candidate (measured: 156 MiB at
+# 165,242 cells of 38 candidates)
+SHORE_CANDIDATE_SCRATCH = (150, 24)
+
+
+def shore_tables_bytes(n_cells: int, n_shore: int, candidates: int,
+                       side: int = SHORE_LOOKUP_SIDE) -> tuple[int, int]:
+    """(kept, largest build scratch) bytes of the push-back tables a drifting-trash world
+    builds on first use: ``distance_to_water``, ``cell_coords``, ``shore_lookup``,
+    ``shore_candidates`` with its coordinates and counts.
+
+    Args:
+        n_cells: H * W.
+        n_shore: land cells within SHORE_LOOKUP_REACH of water (the lookup's rows).
+        candidates: width of ``shore_candidates`` (the most candidates of any cell; it grows
+            with how far inland a cell of the grid lies).
+    """
+    float_bytes = np.dtype(float).itemsize
+    kept = n_cells * float_bytes * (1 + 2)  # distance_to_water, cell_coords
+    kept += n_cells * INDEX_BYTES + (n_shore + 1) * side * side * 4  # shore_lookup
+    kept += n_cells * (candidates * (INDEX_BYTES + 2 * float_bytes) + INDEX_BYTES)
+    corners = n_shore * (side + 1) ** 2
+    lookup_scratch = corners * (2 * float_bytes + 2 * float_bytes + 2 * INDEX_BYTES + INDEX_BYTES)
+    per_cell, per_candidate = SHORE_CANDIDATE_SCRATCH
+    candidate_scratch = n_cells * (per_cell + per_candidate * candidates)
+    return kept, max(lookup_scratch, candidate_scratch)
 
 
 def _build_shore_lookup(grid: Grid, side: int = SHORE_LOOKUP_SIDE) -> tuple[np.ndarray, np.ndarray]:

@@ -15,7 +15,7 @@ from functools import lru_cache
 import numpy as np
 
 from .config import Fleet
-from .grid import STAY, Grid
+from .grid import STAY, Grid, move_table_bytes
 
 # chooser(agent, allowed (E, 8) bool, targets (E, 8) flat or -1) -> (E,) action or STAY
 Chooser = Callable[[int, np.ndarray, np.ndarray], np.ndarray]
@@ -36,6 +36,12 @@ class MoveTables:
         # (N, n_cells, 8): every agent's table, for the whole fleet's targets in one gather
         self._stacked = np.stack(self.per_agent)
         self._agent_index = np.arange(fleet.n)[None, :]
+
+    @staticmethod
+    def stacked_bytes(n_cells: int, n_agents: int) -> int:
+        """Bytes of the (N, n_cells, 8) stacked copy made here (the grid's per-speed tables,
+        :func:`sim.grid.move_table_bytes` each, are counted by the grid)."""
+        return n_agents * move_table_bytes(n_cells)
 
     def targets(self, agent: int, cells: np.ndarray) -> np.ndarray:
         """(E,) flat cells of one agent -> (E, 8) targets (-1 where the move is invalid)."""

@@ -44,6 +44,14 @@ def water_path_table(
     return table
 
 
+def water_path_table_bytes(n_water: int) -> tuple[int, int]:
+    """(kept, build scratch) bytes of :func:`water_path_table` for ``n_water`` water cells:
+    the (n_water + 1)^2 float16 table, and scipy's (n_water, n_water) float64 result that it
+    is copied from (alive together while the table is filled)."""
+    kept = (n_water + 1) ** 2 * np.dtype(np.float16).itemsize
+    return kept, n_water**2 * np.dtype(np.float64).itemsize
+
+
 def water_index(n_cells: int, water_flat: np.ndarray) -> np.ndarray:
     """(n_cells + 1,) position of each flat cell among the water cells; land and the
     sentinel column the belief arrays carry get n_water, the table's "nowhere" slot."""

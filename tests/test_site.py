@@ -482,7 +482,7 @@ def test_shipped_sites_have_plausible_grids(which: str, zone: str,
     assert (fleet.is_scout.sum(), fleet.is_cleaner.sum()) == (2, 2)
     assert len(site.deploy_cells) >= fleet.n
     assert site.warnings == ()
-    assert site.zenoh.endpoints == ["tcp/127.0.0.1:7447"] and site.zenoh.mode == "peer"
+    assert site.zenoh.listen == ["tcp/127.0.0.1:7447"] and site.zenoh.mode == "peer"
     assert all(v.mavlink.startswith("udpin:127.0.0.1:145") for v in site.vehicles)
     assert site.grid.move_table(2).shape[0] == h * w
 
