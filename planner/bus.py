@@ -39,6 +39,7 @@ from typing import Any, ClassVar, Generic, Literal, Self, TypeVar
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
 
+from planner.bus_security import BusSecurity, apply_security
 from planner.messages import (
     DETECTIONS_SCHEMA,
     DetectionMsg,
@@ -96,6 +97,8 @@ class BusConfig(BaseModel):
     multicast_scouting: bool = False
     gossip_scouting: bool = False
     detection_queue: int = Field(default=1024, ge=1)
+    # Who this node is on the bus (credentials, TLS, the router's ACL); see bus_security.
+    security: BusSecurity | None = None
 
     @property
     def key_prefix(self) -> str:
@@ -138,7 +141,7 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", json.dumps(config.connect))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
     conf.insert_json5("scouting/gossip/enabled", json.dumps(config.gossip_scouting))
-    return conf
+    return apply_security(conf, config)
 
 
 def open_session(config: BusConfig) -> zenoh.Session:
