@@ -474,6 +474,11 @@ def _sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--site-ports", action="store_true",
                         help="use the site's MAVLink/Zenoh ports (default: free loopback ports)")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--insecure", action="store_true",
+                        help="no Zenoh login/ACL and no MAVLink signing (default: throwaway "
+                             "credentials in the run folder, all links authenticated)")
+    parser.add_argument("--zenoh-tls", action="store_true",
+                        help="also TLS with a local CA and per-node certificates on Zenoh")
     _service_arguments(parser)
 
 
@@ -525,7 +530,8 @@ def _run_sim(args: argparse.Namespace) -> int:
     out = _mission_out(args, site)
     _check_resume_folder(args, out)
     options = SimOptions(out=out, speedup=args.speedup, seed=args.seed, steps=args.steps,
-                         free_ports=not args.site_ports, resume=bool(args.resume))
+                         free_ports=not args.site_ports, resume=bool(args.resume),
+                         secure=not args.insecure, zenoh_tls=args.zenoh_tls)
     steps = args.steps or site.mission_steps
     verb = "resuming the simulated mission" if args.resume else "simulated mission"
     print(f"{verb} on {site.name} ({site.path}): {len(site.vehicles)} boats, "

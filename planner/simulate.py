@@ -29,6 +29,7 @@ from sim.metrics import mse_paper, mse_plain
 from sim.sitl_boat import SitlBoat
 
 from .bus import BusConfig, DetectionPublisher, ZenohBus, open_session
+from .bus_security import BusCredentials, BusSecurity, generate_credentials
 from .core import PlannerCore
 from .mission import Mission, MissionOptions, MissionResult
 from .mission_log import MissionLog
@@ -49,6 +50,8 @@ class SimOptions:
     gps_fix_delay_s: float = 20.0
     free_ports: bool = False  # pick free loopback ports instead of the site's (tests)
     resume: bool = False  # continue the mission whose state.npz and log are in ``out``
+    secure: bool = True  # Zenoh user/password + ACL (and MAVLink signing): throwaway keys in out
+    zenoh_tls: bool = False  # also TLS with a local CA (mTLS) on the planner's endpoint
 
 
 @dataclass
@@ -96,13 +99,19 @@ def _gcs_port(address: str) -> int:
     return int(rest.rsplit(":", 1)[1])
 
 
+CREDENTIALS_DIR = "credentials"
+
+
 class SimulatedFleet:
     """The boats, their cameras and the trash world of one simulated mission."""
 
     def __init__(self, site: Site, options: SimOptions, endpoints: list[str],
-                 saved: dict[str, np.ndarray] | None = None):
-        """``saved``: a :meth:`snapshot` to go on from (a resumed mission)."""
+                 saved: dict[str, np.ndarray] | None = None,
+                 credentials: BusCredentials | None = None):
+        """``saved``: a :meth:`snapshot` to go on from (a resumed mission); ``credentials``:
+        the mission's Zenoh credentials (each boat's detector then logs in as that boat)."""
         self.site, self.options, self.endpoints = site, options, endpoints
+        self.credentials = credentials
         self.world = FieldWorld.for_site(site)
         self.world.reset(options.seed)
         self.rng = np.random.default_rng(options.seed + 1)
@@ -111,7 +120,7 @@ class SimulatedFleet:
             self._restore(saved)
         self.boats: list[SitlBoat] = []
         self._task: asyncio.Task | None = None
-        self._session: Any = None
+        self._sessions: list[Any] = []
         self._publishers: list[DetectionPublisher] = []
 
     async def start(self) -> None:
@@ -124,13 +133,21 @@ class SimulatedFleet:
                             gps_fix_delay_s=self.options.gps_fix_delay_s, params=params)
             await boat.start()
             self.boats.append(boat)
-        # the boats' onboard detectors: their own Zenoh session, connected to the planner's
-        config = BusConfig(mode="peer", connect=self.endpoints, site=self.site.name,
-                           prefix=self.site.key_prefix)
-        self._session = await asyncio.to_thread(open_session, config)
-        self._publishers = [DetectionPublisher(self._session, self.site.key_prefix, v.id)
-                            for v in self.site.vehicles]
+        # the boats' onboard detectors: one Zenoh session each, logged in as that boat
+        for v in self.site.vehicles:
+            session = await asyncio.to_thread(self.open_client, "boat", v.id)
+            self._sessions.append(session)
+            self._publishers.append(DetectionPublisher(session, self.site.key_prefix, v.id))
         self._task = asyncio.create_task(self._cameras())
+
+    def open_client(self, role: str = "viewer", vehicle: str | None = None) -> Any:
+        """A Zenoh session connected to the planner as ``role`` (blocking; the caller closes
+        it). With the mission's credentials it logs in as that role; without, as anyone."""
+        security = (None if self.credentials is None
+                    else BusSecurity.for_role(self.credentials, role, vehicle=vehicle))
+        mode = "client" if security is not None else "peer"
+        return open_session(BusConfig(mode=mode, connect=self.endpoints, site=self.site.name,
+                                      prefix=self.site.key_prefix, security=security))
 
     async def _cameras(self) -> None:
         """Drift the trash, collect under cleaners and publish each boat's camera frame."""
@@ -182,8 +199,8 @@ class SimulatedFleet:
                 await self._task
         for pub in self._publishers:
             pub.close()
-        if self._session is not None:
-            await asyncio.to_thread(self._session.close)
+        for session in self._sessions:
+            await asyncio.to_thread(session.close)
         for boat in self.boats:
             await boat.stop()
 
@@ -197,13 +214,17 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
         site, endpoints = on_free_ports(site)
     else:
         endpoints = list(site.zenoh.listen) or [f"tcp/127.0.0.1:{free_port()}"]
+    if options.secure and options.zenoh_tls:
+        endpoints = [e.replace("tcp/", "tls/", 1) for e in endpoints]
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     state = MissionState.load(out) if options.resume else None
     policy = policy or site_policy(site, seed=options.seed)
-    fleet = SimulatedFleet(site, options, endpoints, saved=state.extras if state else None)
+    credentials = _mission_credentials(out, site, options) if options.secure else None
+    fleet = SimulatedFleet(site, options, endpoints, saved=state.extras if state else None,
+                           credentials=credentials)
     core = PlannerCore(site, policy)
-    bus_config = BusConfig.from_site(site, listen=endpoints, connect=[])
+    bus_config = BusConfig.from_site(site, listen=endpoints, connect=[], **_planner_bus(credentials))
     start = time.monotonic()
     result: MissionResult | None = None
     with _open_log(out / "mission.jsonl", state) as mission_log:
@@ -221,6 +242,23 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
             finally:
                 await fleet.stop()
     return _report(site, policy, core, fleet, result, out, time.monotonic() - start)
+
+
+def _mission_credentials(out: Path, site: Site, options: SimOptions) -> BusCredentials:
+    """Throwaway Zenoh credentials in ``out/credentials`` (kept for a resume, so a viewer's
+    login stays valid)."""
+    index = out / CREDENTIALS_DIR / "credentials.json"
+    if index.is_file():
+        return BusCredentials.load(index)
+    return generate_credentials(out / CREDENTIALS_DIR, site.key_prefix, site.vehicle_ids,
+                                tls=options.zenoh_tls)
+
+
+def _planner_bus(credentials: BusCredentials | None) -> dict[str, Any]:
+    """BusConfig overrides for the planner: the router that enforces the ACL, when secured."""
+    if credentials is None:
+        return {}
+    return {"mode": "router", "security": BusSecurity.for_role(credentials, "planner")}
 
 
 def _open_log(path: Path, state: MissionState | None) -> MissionLog:

@@ -16,25 +16,14 @@ import time
 from pathlib import Path
 
 import pytest
-import zenoh
 
+from planner.bus import DetectionPublisher
 from planner.mission_log import read_log
 from planner.simulate import SimOptions, simulate
 from planner.site import load_site
 
 POND = Path(__file__).parent / "fixtures_site" / "mission_pond.yaml"
 SPEEDUP = 100.0
-
-
-def zenoh_client(endpoint: str) -> zenoh.Session:
-    """An independent peer that connects to the planner on loopback (no scouting)."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    return zenoh.open(conf)
 
 
 @pytest.fixture
@@ -45,21 +34,25 @@ def pond():
 async def test_full_mission_collects_and_publishes_a_decodable_model_every_step(pond, tmp_path):
     received: dict[str, list[dict]] = {"model": [], "plan": []}
     late: list[dict] = []
-    clients: list[zenoh.Session] = []
+    clients: list = []
     prefix = pond.key_prefix
 
     def hook(_mission, fleet):
-        client = zenoh_client(fleet.endpoints[0])
+        client = fleet.open_client("viewer")  # the simulated mission's Zenoh needs a login
         clients.append(client)
         for topic in received:
             client.declare_subscriber(
                 f"{prefix}/{topic}",
                 lambda s, t=topic: received[t].append(json.loads(s.payload.to_bytes())))
         # a boat's detector gone wrong: not JSON, then a point outside the water area
-        bad = client.declare_publisher(f"{prefix}/vehicles/scout-1/detections")
-        fleet.inject = lambda: (bad.put(b"{not json"), bad.put(json.dumps({
-            "schema": "trashfleet.detections/1", "vehicle": "scout-1", "seq": 10**6,
-            "stamp": 1.8e9, "detections": [{"lat": 0.0, "lon": 0.0, "confidence": 0.9}]})))
+        boat = fleet.open_client("boat", "scout-1")
+        clients.append(boat)
+        bad = boat.declare_publisher(f"{prefix}/vehicles/scout-1/detections")
+        detector = DetectionPublisher(boat, prefix, "scout-1")
+        # a new detector run stamped 3 s ahead: the planner holds its frame (and scout-1's own
+        # run off) until a step fuses it, instead of the next honest frame replacing it at once
+        fleet.inject = lambda: (bad.put(b"{not json"),
+                                detector.publish([(0.0, 0.0, 0.9)], stamp=time.time() + 3.0))
 
     fleet_ref = {}
 
@@ -67,7 +60,7 @@ async def test_full_mission_collects_and_publishes_a_decodable_model_every_step(
         if plan.step == 5:
             fleet_ref["fleet"].inject()
         if plan.step == 12:  # a client that joins late asks for the latest model at once
-            late_client = zenoh_client(fleet_ref["fleet"].endpoints[0])
+            late_client = fleet_ref["fleet"].open_client("viewer")
             clients.append(late_client)
             for reply in late_client.get(f"{prefix}/model", timeout=3.0):
                 late.append(json.loads(reply.ok.payload.to_bytes()))
