@@ -592,3 +592,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def planner_security(site: Any) -> BusSecurity | None:
+    """The planner's security from a loaded site's ``zenoh.credentials`` (None when unset);
+    the index path is relative to the site file."""
+    if site.zenoh.credentials is None:
+        return None
+    index = (Path(site.path).parent / site.zenoh.credentials).resolve()
+    return BusSecurity.for_role(BusCredentials.load(index), "planner")

@@ -7,6 +7,7 @@ from pathlib import Path
 from bridge import Bridge
 
 from .bus import BusConfig, ZenohBus
+from .bus_security import planner_security
 from .core import PlannerCore
 from .mission import Mission, MissionOptions, MissionResult
 from .mission_log import MissionLog
@@ -27,7 +28,8 @@ async def run_mission(site: Site, out: Path, steps: int | None = None,
     log_path = out / "mission.jsonl"
     log = MissionLog.resume(log_path, state.log_bytes) if state else MissionLog(log_path)
     with log as mission_log:
-        async with ZenohBus.open(BusConfig.from_site(site)) as bus, Bridge(area=site.water_area) as bridge:
+        bus_config = BusConfig.from_site(site, security=planner_security(site))
+        async with ZenohBus.open(bus_config) as bus, Bridge(area=site.water_area) as bridge:
             options = MissionOptions(steps=steps, speedup=speedup, state_dir=out)
             mission = Mission(site, core, bridge, bus, mission_log, options, resume=state)
             return await mission.run()

@@ -93,13 +93,14 @@ def operational_error(exc: BaseException) -> str | None:
 
     from bridge import BridgeError
 
+    from .bus_security import SecurityConfigError
     from .mission_log import MissionLogError
     from .mission_state import MissionStateError
 
     if isinstance(exc, zenoh.ZError):
         return (f"Zenoh: {_first_line(exc)} (check the site's zenoh endpoints: a port in use, "
                 "an address that is not this machine's, or a missing certificate)")
-    if isinstance(exc, (BridgeError, MissionLogError, MissionStateError)):
+    if isinstance(exc, (BridgeError, MissionLogError, MissionStateError, SecurityConfigError)):
         return _first_line(exc)
     if isinstance(exc, OSError):
         return f"{exc.strerror or exc}{f': {exc.filename}' if exc.filename else ''}"

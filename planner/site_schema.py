@@ -254,11 +254,18 @@ class ZenohConfig(_Strict):
     listen: list[ZenohEndpoint] = Field(default_factory=list)
     scouting: bool = False
     key_prefix: KeyPrefix | None = None
+    credentials: str | None = Field(
+        None, description="the credentials index (credentials.json from "
+        "'python -m planner.bus_security'), relative to this file: the planner logs in as "
+        "'planner' and, as the router, checks every login and enforces the roles")
 
     @model_validator(mode="after")
     def _client_needs_endpoint(self) -> ZenohConfig:
         if self.mode == "client" and not self.endpoints:
             raise ValueError("mode 'client' needs at least one entry in endpoints (a router)")
+        if self.credentials is not None and self.mode != "router":
+            raise ValueError("credentials need mode 'router': the planner's session is the "
+                             "router that checks logins and enforces the access rules")
         return self
 
 

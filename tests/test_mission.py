@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from planner.bus import DetectionPublisher
 from planner.mission_log import read_log
@@ -198,3 +199,59 @@ async def test_a_boat_taken_over_by_a_person_is_left_alone(pond, tmp_path):
     assert all(not s["present"][3] and not s["sent"][3] for s in later)
     assert all(all(s["sent"][i] for i in (0, 1, 2)) for s in later), "the others go on"
     assert fleet.boats[3].mode == "MANUAL"
+
+
+async def test_run_with_site_credentials_serves_only_logged_in_viewers(pond, tmp_path):
+    """A site's zenoh.credentials: the planner is the router and checks every login."""
+    from planner.bus import BusConfig, LatestModel, open_session
+    from planner.bus_security import BusSecurity, generate_credentials
+    from planner.field_run import run_mission
+    from planner.simulate import on_free_ports
+    from planner.site import load_site
+    from sim.sitl_boat import SitlBoat
+
+    creds = generate_credentials(tmp_path / "keys", pond.key_prefix, pond.vehicle_ids)
+    port = on_free_ports(pond)[1][0].rsplit(":", 1)[1]
+    text = POND.read_text().replace(
+        'mode: peer\n  endpoints: ["tcp/127.0.0.1:7457"]',
+        f'mode: router\n  listen: ["tcp/127.0.0.1:{port}"]\n  credentials: keys/credentials.json')
+    (tmp_path / "site.yaml").write_text(text)
+    site, _ = on_free_ports(load_site(tmp_path / "site.yaml"))
+    boats = []
+    for v, (r, c) in zip(site.vehicles, site.deploy_cells, strict=False):
+        home = tuple(float(x) for x in site.geo.cell_to_latlon(r, c))
+        boat = SitlBoat(v.sysid, home, gcs_port=int(v.mavlink.rsplit(":", 1)[1]), speedup=SPEEDUP,
+                        gps_fix_delay_s=5.0)
+        await boat.start()
+        boats.append(boat)
+    endpoint = [f"tcp/127.0.0.1:{port}"]
+
+    def client(security):
+        return open_session(BusConfig(mode="client", connect=endpoint, site=site.name,
+                                      prefix=site.key_prefix, security=security))
+
+    seen: dict[str, LatestModel] = {}
+
+    async def watch():
+        await asyncio.sleep(0.5)  # the planner's router is up
+        viewer = await asyncio.to_thread(client, BusSecurity.for_role(creds, "viewer"))
+        seen["viewer"] = await LatestModel.open(viewer, site.key_prefix)
+        try:  # while the planner serves viewers, a client without a login is turned away
+            (await asyncio.to_thread(client, None)).close()
+            seen["stranger"] = "admitted"
+        except zenoh.ZError:
+            seen["stranger"] = "refused"
+        return viewer
+
+    try:
+        async with asyncio.timeout(60):
+            watcher = asyncio.create_task(watch())
+            result = await run_mission(site, tmp_path / "run", steps=4, speedup=SPEEDUP)
+            viewer = await watcher
+    finally:
+        for boat in boats:
+            await boat.stop()
+    assert result.reason == "completed" and result.steps == 4
+    assert seen["viewer"].latest is not None and seen["viewer"].latest.version >= 1
+    assert seen["stranger"] == "refused"
+    viewer.close()
