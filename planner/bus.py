@@ -7,15 +7,15 @@ reference for clients.
 
 eclipse-zenoh 1.x has no asyncio API: its callbacks run on zenoh's own threads. Everything
 here decodes on that thread (pure CPU, no shared state) and hands the result to the asyncio
-loop with ``loop.call_soon_threadsafe``, so counters, queues and "latest" state are only ever
-touched on the loop. Blocking zenoh calls (open, get, close) run in a worker thread.
+loop with ``loop.call_soon_threadsafe``, so counters, the detection inbox and "latest" state
+are only ever touched on the loop. Blocking zenoh calls (open, get, close) run in a worker thread.
 
 Usage in the mission loop::
 
     async with ZenohBus.open(BusConfig(mode="peer", listen=["tcp/127.0.0.1:7447"],
                                        site="harbour")) as bus:
         bus.publish_model(model); bus.publish_plan(plan); bus.publish_fleet(fleet)
-        detection = await bus.detections().get()
+        frames = bus.take_step_frames()  # vehicle id -> the detection frame to fuse this step
 
 Network safety: zenoh's defaults listen on every interface and scout by UDP multicast. A bus
 always sets its listen and connect endpoints explicitly and switches multicast and gossip
@@ -28,6 +28,7 @@ import asyncio
 import contextlib
 import functools
 import ipaddress
+import itertools
 import json
 import logging
 import time
@@ -40,6 +41,7 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
 
 from planner.bus_security import BusSecurity, apply_security
+from planner.detection_inbox import Clock, DetectionInbox, StepFrames
 from planner.messages import (
     DETECTIONS_SCHEMA,
     DetectionMsg,
@@ -48,6 +50,8 @@ from planner.messages import (
     MessageError,
     ModelMsg,
     PlanMsg,
+    future_field,
+    new_run_id,
     order_key,
 )
 from planner.site_schema import KeyPrefix, Name, ZenohEndpoint
@@ -96,7 +100,6 @@ class BusConfig(BaseModel):
     allow_remote: bool = False
     multicast_scouting: bool = False
     gossip_scouting: bool = False
-    detection_queue: int = Field(default=1024, ge=1)
     # Who this node is on the bus (credentials, TLS, the router's ACL); see bus_security.
     security: BusSecurity | None = None
 
@@ -221,6 +224,25 @@ def _worth_logging(count: int) -> bool:
     return count <= 10 or count % 100 == 0
 
 
+_T = TypeVar("_T")
+_decoder_failures = itertools.count(1)  # next() is atomic under the GIL: any thread may count
+
+
+def _decode_safely(decode: Callable[[], _T], kind: str) -> _T | MessageError:
+    """Run a decoder in a zenoh callback: a MessageError comes back as a value, and so does
+    anything else (a decoder bug), as reason ``internal``: an exception escaping a callback
+    would only be printed by zenoh, uncounted, for every such message."""
+    try:
+        return decode()
+    except MessageError as exc:
+        return exc
+    except Exception as exc:  # see the docstring
+        if _worth_logging(next(_decoder_failures)):
+            log.exception("decoder failure on a %s payload", kind)
+        return MessageError(kind, "<payload>", "a payload the decoder can handle",
+                            reason="internal", got=type(exc).__name__)
+
+
 # -- the planner's bus ---------------------------------------------------------------------------
 class ZenohBus:
     """The planner's end of the bus.
@@ -228,21 +250,23 @@ class ZenohBus:
     Open with ``await ZenohBus.open(config)`` (or ``async with ZenohBus.open(config) as bus``).
     Publishing is synchronous and non-blocking (zenoh drops rather than blocks under
     congestion); each topic's latest payload is kept and served to ``get`` queries so that a
-    late joiner has it at once. Detections arrive decoded in :meth:`detections`; malformed ones
-    are counted in :attr:`rejected` by reason and logged, never raised.
+    late joiner has it at once. Detections are decoded on zenoh's thread and go through a
+    :class:`~planner.detection_inbox.DetectionInbox` (per-boat acceptance rules) on the loop;
+    each step takes its frames with :meth:`take_step_frames`. Whatever is refused is counted in
+    :attr:`rejected` by reason and logged, never raised.
     """
 
     def __init__(self, session: zenoh.Session, config: BusConfig, *,
-                 owns_session: bool = False):
-        """Attach to an open session; call from inside the running event loop."""
+                 owns_session: bool = False, inbox: DetectionInbox | None = None):
+        """Attach to an open session; call from inside the running event loop. ``inbox``:
+        one with other limits or a test clock (default: the documented limits)."""
         self.session, self.config = session, config
         self.keys = BusKeys(config.key_prefix)
-        self.rejected: Counter[str] = Counter()
-        self.dropped = 0  # good detections discarded because nobody emptied the queue
+        self.inbox = inbox if inbox is not None else DetectionInbox()
+        self._undecodable: Counter[str] = Counter()  # by MessageError.reason
         self._owns_session = owns_session
         self._closed = False
         self._post = _poster(asyncio.get_running_loop())
-        self._queue: asyncio.Queue[DetectionMsg] = asyncio.Queue(config.detection_queue)
         self._latest: dict[str, bytes] = {}
         self._last_order: dict[str, tuple[float, str, int]] = {}
         self._publishers = {t: session.declare_publisher(self.keys.topic(t), encoding=JSON)
@@ -255,9 +279,9 @@ class ZenohBus:
                                                       self._on_detection)
 
     @classmethod
-    def open(cls, config: BusConfig) -> _Opening:
+    def open(cls, config: BusConfig, *, inbox: DetectionInbox | None = None) -> _Opening:
         """Open a session for ``config`` and a bus on it; await it or use ``async with``."""
-        return _Opening(config)
+        return _Opening(config, inbox)
 
     # -- publishing ------------------------------------------------------------------------------
     def publish_model(self, msg: ModelMsg) -> None:
@@ -290,6 +314,9 @@ class ZenohBus:
             raise ValueError(f"{topic} (run_started, run, version) must grow: last published "
                              f"{last}, got {order}")
         payload = msg.encode()
+        if len(payload) > msg.MAX_BYTES:  # every reader would refuse it: say so here instead
+            raise ValueError(f"{topic} payload is {len(payload)} bytes, expected at most "
+                             f"{msg.MAX_BYTES} (the readers' cap; a smaller grid?)")
         # Stored before the put, so a query racing it never gets an older payload than a
         # subscriber could already have.
         self._latest[self.keys.topic(topic)] = payload
@@ -308,13 +335,27 @@ class ZenohBus:
             log.debug("could not answer a query on %s: %s", key, exc)
 
     # -- detections ------------------------------------------------------------------------------
-    def detections(self) -> asyncio.Queue[DetectionMsg]:
-        """The queue of decoded detections from every boat, oldest first.
+    def take_step_frames(self) -> StepFrames:
+        """Vehicle id -> the detection frame to fuse this step: each boat's newest accepted
+        frame since the previous call (see :mod:`planner.detection_inbox`); its ``rejected``
+        and ``dropped`` say what the inbox turned away since then."""
+        return self.inbox.take_step_frames()
 
-        Bounded by ``config.detection_queue``; when full the oldest is dropped (counted in
-        :attr:`dropped`) because stale detections are worth less than fresh ones.
-        """
-        return self._queue
+    def expect_vehicles(self, vehicles: Iterable[str]) -> None:
+        """Accept detections of these vehicle ids only (the fleet); idempotent."""
+        self.inbox.expect(vehicles)
+
+    @property
+    def rejected(self) -> Counter[str]:
+        """Detections refused so far, by reason: undecodable ones by
+        :attr:`MessageError.reason <planner.messages.MessageError>` (``json``,
+        ``too_large``...) and the inbox's (``seq jump``, ``rate limited``...)."""
+        return self._undecodable + self.inbox.rejected
+
+    @property
+    def dropped(self) -> int:
+        """Good detections never fused because a newer frame of the same boat came first."""
+        return self.inbox.dropped
 
     @property
     def rejected_total(self) -> int:
@@ -325,15 +366,13 @@ class ZenohBus:
         if sample.kind != zenoh.SampleKind.PUT:
             return
         key = str(sample.key_expr)
-        try:
-            result: DetectionMsg | MessageError = self._decode_detection(
-                key, sample.payload.to_bytes())
-        except MessageError as exc:
-            result = exc
+        result = _decode_safely(functools.partial(self._decode_detection, key, sample.payload),
+                                DETECTIONS_SCHEMA)
         self._post(self._deliver, key, result)
 
-    def _decode_detection(self, key: str, payload: bytes) -> DetectionMsg:
-        msg = DetectionMsg.decode(payload)
+    def _decode_detection(self, key: str, payload: zenoh.ZBytes) -> DetectionMsg:
+        DetectionMsg.check_size(len(payload))  # before copying a 10 MB payload out of zenoh
+        msg = DetectionMsg.decode(payload.to_bytes())
         vehicle = self.keys.vehicle_of(key)
         if msg.vehicle != vehicle:
             raise MessageError(DETECTIONS_SCHEMA, "vehicle", f"{vehicle!r}, the id in the key",
@@ -341,18 +380,21 @@ class ZenohBus:
         return msg
 
     def _deliver(self, key: str, result: DetectionMsg | MessageError) -> None:
+        """On the loop: count what did not decode, offer the rest to the inbox."""
         if self._closed:
             return
         if isinstance(result, MessageError):
-            self.rejected[result.reason] += 1
-            if _worth_logging(self.rejected[result.reason]):
-                log.warning("rejected a detection on %s (%s #%d): %s", key, result.reason,
-                            self.rejected[result.reason], result)
-            return
-        if self._queue.full():
-            self._queue.get_nowait()
-            self.dropped += 1
-        self._queue.put_nowait(result)
+            reason, detail = result.reason, str(result)
+            self._undecodable[reason] += 1
+            count = self._undecodable[reason]
+        else:
+            refused = self.inbox.offer(result)
+            if refused is None:
+                return
+            reason, count = refused, self.inbox.rejected[refused]
+            detail = f"run {result.run!r} seq {result.seq} stamp {result.stamp}"
+        if _worth_logging(count):
+            log.warning("rejected a detection on %s (%s #%d): %s", key, reason, count, detail)
 
     # -- closing ---------------------------------------------------------------------------------
     async def close(self) -> None:
@@ -379,14 +421,14 @@ class ZenohBus:
 class _Opening:
     """What :meth:`ZenohBus.open` returns: awaitable, and an async context manager."""
 
-    def __init__(self, config: BusConfig):
-        self._config = config
+    def __init__(self, config: BusConfig, inbox: DetectionInbox | None = None):
+        self._config, self._inbox = config, inbox
         self._bus: ZenohBus | None = None
 
     async def _open(self) -> ZenohBus:
         session = await asyncio.to_thread(open_session, self._config)
         try:
-            return ZenohBus(session, self._config, owns_session=True)
+            return ZenohBus(session, self._config, owns_session=True, inbox=self._inbox)
         except BaseException:
             session.close()
             raise
@@ -411,7 +453,10 @@ class LatestMessage(Generic[_M]):
     is there at once and nothing published in between is missed. A message is taken only if
     its :func:`~planner.messages.order_key` (``run_started, run, version``) is newer than the
     one held: a duplicate, a reordered or a late sample never replaces a newer message, while
-    a restarted planner (later ``run_started``) wins over the old run.
+    a restarted planner (later ``run_started``) wins over the old run. A message whose
+    ``run_started`` or ``stamp`` is more than ``MAX_CLOCK_SKEW_S`` ahead of ``clock`` is refused
+    (``rejected["future stamp"]``): else one far-future fake would win for good. A fake with a
+    plausible later ``run_started`` still wins; only the router's ACL stops that.
 
     Subclasses name the topic: :class:`LatestModel`, :class:`LatestPlan`, :class:`LatestFleet`.
     """
@@ -419,9 +464,10 @@ class LatestMessage(Generic[_M]):
     TOPIC: ClassVar[Topic]
     TYPE: ClassVar[type[_PlannerMsg]]
 
-    def __init__(self, session: zenoh.Session, keys: BusKeys):
+    def __init__(self, session: zenoh.Session, keys: BusKeys, *, clock: Clock = time.time):
         """Use :meth:`open`; this only sets up state, on the running loop."""
         self.session, self.key = session, keys.topic(self.TOPIC)
+        self.clock = clock
         self.latest: _M | None = None
         self.accepted = 0
         self.ignored = 0  # valid but not newer than the one held
@@ -432,11 +478,12 @@ class LatestMessage(Generic[_M]):
 
     @classmethod
     async def open(cls, source: ZenohBus | zenoh.Session, prefix: str | None = None, *,
-                   query_timeout: float = 2.0) -> Self:
+                   query_timeout: float = 2.0, clock: Clock = time.time) -> Self:
         """Subscribe, then fetch the current message (waits up to ``query_timeout`` s for
-        replies; none is fine, e.g. before the planner's first step)."""
+        replies; none is fine, e.g. before the planner's first step). ``clock``: the unix
+        time the future-stamp rule compares with."""
         session, keys = _session_and_keys(source, prefix)
-        self = cls(session, keys)
+        self = cls(session, keys, clock=clock)
         self._subscriber = session.declare_subscriber(self.key, self._on_sample)
         await self.refresh(query_timeout)
         return self
@@ -469,21 +516,22 @@ class LatestMessage(Generic[_M]):
                 self._subscriber.undeclare()
             self._subscriber = None
 
-    def _query(self, timeout: float) -> list[bytes]:
+    def _query(self, timeout: float) -> list[zenoh.ZBytes]:
         """Blocking ``get`` (worker thread): the payloads of every good reply."""
         replies = self.session.get(self.key, timeout=timeout)
-        return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+        return [r.ok.payload for r in replies if r.ok is not None]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         """Subscriber callback (zenoh thread)."""
         if sample.kind == zenoh.SampleKind.PUT:
-            self._post(self._offer, self._decode(sample.payload.to_bytes()))
+            self._post(self._offer, self._decode(sample.payload))
 
-    def _decode(self, payload: bytes) -> _M | MessageError:
-        try:
-            return self.TYPE.decode(payload)  # type: ignore[return-value]
-        except MessageError as exc:
-            return exc
+    def _decode(self, payload: zenoh.ZBytes) -> _M | MessageError:
+        def decode() -> _M:
+            self.TYPE.check_size(len(payload))  # before copying it out of zenoh
+            return self.TYPE.decode(payload.to_bytes())  # type: ignore[return-value]
+
+        return _decode_safely(decode, self.TYPE.SCHEMA)
 
     def _offer(self, msg: _M | MessageError) -> None:
         """On the loop: keep ``msg`` if it is newer than the one held."""
@@ -491,6 +539,12 @@ class LatestMessage(Generic[_M]):
             self.rejected[msg.reason] += 1
             if _worth_logging(self.rejected[msg.reason]):
                 log.warning("rejected a message on %s: %s", self.key, msg)
+            return
+        if (ahead := future_field(msg, self.clock())) is not None:
+            self.rejected["future stamp"] += 1
+            if _worth_logging(self.rejected["future stamp"]):
+                log.warning("rejected a message on %s: its %s %s is in the future (now %s)",
+                            self.key, ahead, getattr(msg, ahead), self.clock())
             return
         if self.latest is not None and order_key(msg) <= order_key(self.latest):
             self.ignored += 1
@@ -531,6 +585,10 @@ class DetectionPublisher:
     """A boat's detector output: publishes :class:`~planner.messages.DetectionMsg` on
     ``<prefix>/vehicles/<vehicle_id>/detections`` with ``seq`` counting from 0.
 
+    ``run`` is a random id drawn per publisher: a restarted detector (a new publisher, ``seq``
+    from 0 again) is a new run, which the planner takes at once. Keep one publisher for the
+    detector's whole life, and the clock it stamps with within a few seconds of true time.
+
     ``bus_or_session`` is a :class:`ZenohBus` (``prefix`` may then be None) or a zenoh
     session, e.g. from :func:`open_session`. Synchronous and non-blocking; the session stays
     the caller's.
@@ -541,6 +599,7 @@ class DetectionPublisher:
         session, keys = _session_and_keys(bus_or_session, prefix)
         self.vehicle = _VEHICLE_ID.validate_python(vehicle_id)
         self.key = keys.detections(self.vehicle)
+        self.run = new_run_id()
         self.seq = 0  # of the next message
         self._publisher = session.declare_publisher(self.key, encoding=JSON)
 
@@ -552,7 +611,7 @@ class DetectionPublisher:
     def publish(self, points: Iterable[PointLike], stamp: float | None = None) -> DetectionMsg:
         """Publish one frame's detections (``(lat, lon, confidence)`` tuples, mappings or
         :class:`DetectionPoint`); an empty frame is worth sending too: it says "seen, none"."""
-        msg = DetectionMsg(vehicle=self.vehicle, seq=self.seq,
+        msg = DetectionMsg(vehicle=self.vehicle, run=self.run, seq=self.seq,
                            stamp=time.time() if stamp is None else stamp,
                            detections=[_point(p) for p in points])
         self._publisher.put(msg.encode())

@@ -11,24 +11,30 @@ written in other languages. Four kinds:
 
 Planner messages carry ``run`` (a random id per planner run), ``run_started`` and a ``version``
 that grows by one per step, so a reader can order any two of them with :func:`order_key`, even
-across a planner restart. Detections carry a per-boat ``seq`` instead.
+across a planner restart; a reader also drops one stamped in the future (:func:`future_field`).
+Detections carry the detector's own ``run`` and a ``seq`` within it; which frames the planner
+fuses is :mod:`planner.detection_inbox`'s business.
 
 ``encode()`` gives the bytes to publish; ``Cls.decode(data)`` checks everything and raises a
-:class:`MessageError` naming the first bad field and what was expected. Unknown keys are
-ignored so that new optional fields can be added without a schema bump; any other change
-bumps the ``/1``.
+:class:`MessageError` naming the first bad field and what was expected. Before any JSON is
+parsed the payload's size is checked against the kind's ``MAX_BYTES`` and its nesting depth
+against :data:`MAX_JSON_DEPTH`, so no payload can make the decoder spend unbounded memory or
+raise anything but a :class:`MessageError`. Unknown keys are ignored so that new optional
+fields can be added without a schema bump; any other change bumps the revision.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 import time
 import uuid
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Annotated, Any, ClassVar, Final, Literal, Self, get_args
 
+import numpy as np
 from annotated_types import Len
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic.fields import FieldInfo
@@ -38,7 +44,29 @@ from planner.site_schema import Name
 MODEL_SCHEMA: Final = "trashfleet.model/1"
 PLAN_SCHEMA: Final = "trashfleet.plan/1"
 FLEET_SCHEMA: Final = "trashfleet.fleet/1"
-DETECTIONS_SCHEMA: Final = "trashfleet.detections/1"
+DETECTIONS_SCHEMA: Final = "trashfleet.detections/2"
+# /1 had no detector run id, so a restarted detector (seq from 0 again) looked "out of order"
+# for good; /1 frames are refused with a message saying what to send instead.
+DETECTIONS_SCHEMA_V1: Final = "trashfleet.detections/1"
+
+KiB: Final = 1024
+MiB: Final = 1024 * KiB
+# Byte caps, checked before the JSON is parsed. A 160 x 160 model is about 150 KB (counts up
+# to 999 per cell) and 1.1 MB with the optional cell_centres: 4 MiB leaves 3.5x room. Plans
+# and fleet states hold one ~250-byte entry per boat: 256 KiB is a thousand boats. A detection
+# is ~80 bytes, so MAX_DETECTIONS_PER_FRAME of them fit in 20 KB: 64 KiB leaves 3x room.
+MODEL_MAX_BYTES: Final = 4 * MiB
+PLAN_MAX_BYTES: Final = 256 * KiB
+FLEET_MAX_BYTES: Final = 256 * KiB
+DETECTIONS_MAX_BYTES: Final = 64 * KiB
+MAX_DETECTIONS_PER_FRAME: Final = 256  # a camera frame with more is a broken or hostile detector
+# The deepest message nests 5 containers (model > grid > cell_centres > row > [lat, lon]);
+# 16 leaves room for new optional fields and stops json's recursion long before it matters.
+MAX_JSON_DEPTH: Final = 16
+RUN_ID_MAX_LEN: Final = 64
+# How far ahead of the receiver's clock a stamp may be (clocks synced by GPS or NTP differ by
+# far less): a message from further in the future would outrank every honest one for as long.
+MAX_CLOCK_SKEW_S: Final = 5.0
 
 _GOT_MAX = 60  # characters of an offending value quoted in an error
 
@@ -48,8 +76,9 @@ class MessageError(ValueError):
 
     ``field`` is a path such as ``detections[2].confidence`` (``<payload>`` for the whole
     payload), ``expected`` says what would have been valid, and ``reason`` is a short code for
-    counting (``encoding``, ``json``, ``not_object``, ``schema``, ``missing``, ``type``,
-    ``range``, ``not_finite``, ``invalid``, ``vehicle_mismatch``).
+    counting (``too_large``, ``too_deep``, ``encoding``, ``json``, ``not_object``,
+    ``schema``, ``missing``, ``type``, ``range``, ``not_finite``, ``invalid``,
+    ``vehicle_mismatch``).
     """
 
     def __init__(self, kind: str, field: str, expected: str, *, reason: str,
@@ -95,7 +124,12 @@ class Run:
     @classmethod
     def new(cls) -> Run:
         """A fresh run id (12 hex digits) started now."""
-        return cls(id=uuid.uuid4().hex[:12], started=time.time())
+        return cls(id=new_run_id(), started=time.time())
+
+
+def new_run_id() -> str:
+    """A random run id, 12 hex digits: for a planner run or a detector run."""
+    return uuid.uuid4().hex[:12]
 
 
 class _Wire(BaseModel):
@@ -103,6 +137,7 @@ class _Wire(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="ignore", allow_inf_nan=False)
     SCHEMA: ClassVar[str]
+    MAX_BYTES: ClassVar[int]  # the largest payload decode() will look at
 
     def encode(self) -> bytes:
         """Compact UTF-8 JSON, ready to publish (optional fields that are unset are omitted)."""
@@ -110,13 +145,27 @@ class _Wire(BaseModel):
 
     @classmethod
     def decode(cls, data: bytes | bytearray | memoryview | str) -> Self:
-        """Parse and validate one payload; raises :class:`MessageError` on anything wrong."""
-        obj = _parse_object(data, cls.SCHEMA)
+        """Parse and validate one payload; raises :class:`MessageError` on anything wrong,
+        and nothing else, whatever the bytes."""
+        obj = _parse_object(data, cls.SCHEMA, cls.MAX_BYTES)
         _check_schema(obj, cls.SCHEMA)
+        cls._check_before_validation(obj)
         try:
             return cls.model_validate(obj, strict=True)
         except ValidationError as exc:
             raise _message_error(cls, exc) from None
+
+    @classmethod
+    def check_size(cls, size: int) -> None:
+        """Raise the ``too_large`` :class:`MessageError` when a payload of ``size`` bytes is
+        over ``MAX_BYTES``: lets a receiver refuse it before even copying it."""
+        if size > cls.MAX_BYTES:
+            raise MessageError(cls.SCHEMA, "<payload>", f"at most {cls.MAX_BYTES} bytes",
+                               reason="too_large", got=f"{size} bytes")
+
+    @classmethod
+    def _check_before_validation(cls, obj: dict[str, Any]) -> None:
+        """Cheap checks on the parsed JSON that spare pydantic a hostile workload."""
 
 
 # Optional fields that are left out of the JSON when unset, rather than sent as null: large
@@ -197,6 +246,7 @@ class ModelMsg(_Wire):
     """The shared trash model after one planner step (``<prefix>/model``)."""
 
     SCHEMA: ClassVar[str] = MODEL_SCHEMA
+    MAX_BYTES: ClassVar[int] = MODEL_MAX_BYTES
     schema_id: Literal["trashfleet.model/1"] = Field(
         default=MODEL_SCHEMA, alias="schema", description=f"the string {MODEL_SCHEMA!r}")
     version: int = Field(ge=1, description="the model version, an int >= 1, +1 per step")
@@ -249,6 +299,7 @@ class PlanMsg(_Wire):
     """Each boat's target after one planner step (``<prefix>/plan``)."""
 
     SCHEMA: ClassVar[str] = PLAN_SCHEMA
+    MAX_BYTES: ClassVar[int] = PLAN_MAX_BYTES
     schema_id: Literal["trashfleet.plan/1"] = Field(
         default=PLAN_SCHEMA, alias="schema", description=f"the string {PLAN_SCHEMA!r}")
     version: int = Field(ge=1, description="the version of the model this plan was made from")
@@ -289,6 +340,7 @@ class FleetMsg(_Wire):
     """The fleet's state after one planner step (``<prefix>/fleet``)."""
 
     SCHEMA: ClassVar[str] = FLEET_SCHEMA
+    MAX_BYTES: ClassVar[int] = FLEET_MAX_BYTES
     schema_id: Literal["trashfleet.fleet/1"] = Field(
         default=FLEET_SCHEMA, alias="schema", description=f"the string {FLEET_SCHEMA!r}")
     version: int = Field(ge=1, description="the version of the model of the same step")
@@ -319,17 +371,38 @@ class DetectionPoint(BaseModel):
 
 
 class DetectionMsg(_Wire):
-    """What one boat's detector saw in one frame (``<prefix>/vehicles/<id>/detections``)."""
+    """What one boat's detector saw in one frame (``<prefix>/vehicles/<id>/detections``).
+
+    ``run`` is a random id the detector picks when it starts and ``seq`` counts its frames
+    from 0 within that run, so a restarted detector is told apart from a replayed or forged
+    high ``seq`` (see :mod:`planner.detection_inbox`).
+    """
 
     SCHEMA: ClassVar[str] = DETECTIONS_SCHEMA
-    schema_id: Literal["trashfleet.detections/1"] = Field(
+    MAX_BYTES: ClassVar[int] = DETECTIONS_MAX_BYTES
+    schema_id: Literal["trashfleet.detections/2"] = Field(
         default=DETECTIONS_SCHEMA, alias="schema",
         description=f"the string {DETECTIONS_SCHEMA!r}")
     vehicle: Name = Field(description=_VEHICLE + " (the same as in the key)")
-    seq: int = Field(ge=0, description="the boat's message counter, an int >= 0, +1 per message")
+    run: str = Field(min_length=1, max_length=RUN_ID_MAX_LEN,
+                     description="the detector run id, a non-empty string of at most "
+                                 f"{RUN_ID_MAX_LEN} characters, new at each detector start")
+    seq: int = Field(ge=0, description="the frame counter within the detector run, an int >= 0, "
+                                       "from 0, +1 per frame")
     stamp: UnixTime = Field(description="when the frame was taken; " + _STAMP)
     detections: list[DetectionPoint] = Field(
-        description="a list of detection objects (empty when nothing was seen)")
+        max_length=MAX_DETECTIONS_PER_FRAME,
+        description=f"a list of at most {MAX_DETECTIONS_PER_FRAME} detection objects "
+                    "(empty when nothing was seen)")
+
+    @classmethod
+    def _check_before_validation(cls, obj: dict[str, Any]) -> None:
+        # Counted before pydantic builds an object per point.
+        points = obj.get("detections")
+        if isinstance(points, list) and len(points) > MAX_DETECTIONS_PER_FRAME:
+            raise MessageError(cls.SCHEMA, "detections",
+                               f"at most {MAX_DETECTIONS_PER_FRAME} detections per frame",
+                               reason="too_large", got=f"{len(points)} detections")
 
 
 Message = ModelMsg | PlanMsg | FleetMsg | DetectionMsg
@@ -337,9 +410,13 @@ _BY_SCHEMA: Final[dict[str, type[_Wire]]] = {
     c.SCHEMA: c for c in (ModelMsg, PlanMsg, FleetMsg, DetectionMsg)}
 
 
+_ANY_MAX_BYTES: Final = max(c.MAX_BYTES for c in _BY_SCHEMA.values())
+
+
 def decode_any(data: bytes | bytearray | memoryview | str) -> Message:
-    """Decode a payload of any kind, chosen by its ``"schema"``."""
-    obj = _parse_object(data, "message")
+    """Decode a payload of any kind, chosen by its ``"schema"`` (each kind's own byte cap
+    applies once the kind is known)."""
+    obj = _parse_object(data, "message", _ANY_MAX_BYTES)
     schema = obj.get("schema")
     cls = _BY_SCHEMA.get(schema) if isinstance(schema, str) else None
     if cls is None:
@@ -349,32 +426,86 @@ def decode_any(data: bytes | bytearray | memoryview | str) -> Message:
 
 
 def order_key(msg: ModelMsg | PlanMsg | FleetMsg) -> tuple[float, str, int]:
-    """Sort key of planner messages: a later run wins, then a higher version within a run."""
+    """Sort key of planner messages: a later run wins, then a higher version within a run.
+
+    Apply :func:`future_field` first: without it one message with a far-future
+    ``run_started`` would outrank every honest one for good. A fake with a *plausible* later
+    ``run_started`` still wins; only authentication (the router's ACL) stops that.
+    """
     return (msg.run_started, msg.run, msg.version)
 
 
+def future_field(msg: ModelMsg | PlanMsg | FleetMsg, now: float,
+                 skew_s: float = MAX_CLOCK_SKEW_S) -> str | None:
+    """The first of ``run_started``/``stamp`` that lies more than ``skew_s`` seconds after
+    ``now`` (the reader's clock), or None when neither does."""
+    for name in ("run_started", "stamp"):
+        if getattr(msg, name) > now + skew_s:
+            return name
+    return None
+
+
 # -- helpers -----------------------------------------------------------------------------------
-def _parse_object(data: bytes | bytearray | memoryview | str, kind: str) -> dict[str, Any]:
-    if not isinstance(data, str):
-        try:
-            data = bytes(data).decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise MessageError(kind, "<payload>", "UTF-8 text", reason="encoding",
-                               got=f"invalid byte at {exc.start}") from None
+def _parse_object(data: bytes | bytearray | memoryview | str, kind: str,
+                  max_bytes: int) -> dict[str, Any]:
+    raw = data.encode("utf-8", "surrogatepass") if isinstance(data, str) else bytes(data)
+    if len(raw) > max_bytes:
+        raise MessageError(kind, "<payload>", f"at most {max_bytes} bytes", reason="too_large",
+                           got=f"{len(raw)} bytes")
+    _check_depth(raw, kind)
     try:
-        obj = json.loads(data)  # NaN/Infinity parse here and are rejected per field below
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MessageError(kind, "<payload>", "UTF-8 text", reason="encoding",
+                           got=f"invalid byte at {exc.start}") from None
+    try:
+        obj = json.loads(text)  # NaN/Infinity parse here and are rejected per field below
     except json.JSONDecodeError as exc:
         raise MessageError(kind, "<payload>", "one JSON object", reason="json",
                            got=f"{exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    except (ValueError, RecursionError) as exc:  # e.g. an int of over 4300 digits
+        raise MessageError(kind, "<payload>", "one JSON object", reason="json",
+                           got=_short(str(exc))) from None
     if not isinstance(obj, dict):
         raise MessageError(kind, "<payload>", "a JSON object", reason="not_object",
                            got=type(obj).__name__)
     return obj
 
 
+# A JSON string, or an unterminated one up to the end. Possessive and never failing once a
+# quote is found, so each byte is looked at once: linear on any input.
+_JSON_STRING = re.compile(rb'"(?:[^"\\]++|\\.)*+(?:"|\\?\Z)', re.DOTALL)
+_NOT_BRACKETS = bytes(sorted(set(range(256)) - set(b"[]{}")))
+_ONE_BRACKET_KIND = bytes.maketrans(b"{}", b"[]")  # depth does not care which kind
+
+
+def _check_depth(raw: bytes, kind: str) -> None:
+    """Reject nesting deeper than MAX_JSON_DEPTH before json.loads recurses into it.
+
+    Strings are dropped first (brackets in them do not nest), then everything but brackets;
+    the running sum of +1 per opening and -1 per closing bracket is the depth. All of it runs
+    in C (re, bytes.translate, numpy): a few ms for a 4 MiB payload, however it is built.
+    """
+    rest = _JSON_STRING.sub(b"", raw).translate(_ONE_BRACKET_KIND, _NOT_BRACKETS)
+    if not rest:
+        return
+    depth = np.cumsum(np.frombuffer(rest, np.uint8) == ord("["), dtype=np.int64) * 2
+    depth -= np.arange(1, len(rest) + 1)  # opened - closed after each bracket
+    if int(depth.max()) > MAX_JSON_DEPTH:
+        raise MessageError(kind, "<payload>", f"JSON nested at most {MAX_JSON_DEPTH} deep",
+                           reason="too_deep", got=f"{int(depth.max())} levels")
+    if int(depth.min()) < 0 or int(depth[-1]) != 0:
+        raise MessageError(kind, "<payload>", "one JSON object", reason="json",
+                           got="brackets or braces that do not pair up")
+
+
 def _check_schema(obj: dict[str, Any], schema: str) -> None:
     if "schema" not in obj:
         raise MessageError(schema, "schema", f"the string {schema!r}", reason="missing")
+    if schema == DETECTIONS_SCHEMA and obj["schema"] == DETECTIONS_SCHEMA_V1:
+        raise MessageError(schema, "schema", f"the string {schema!r} (/1 is no longer accepted: "
+                           "add the detector's 'run' id)", reason="schema",
+                           got=_short(obj["schema"]))
     if obj["schema"] != schema:
         raise MessageError(schema, "schema", f"the string {schema!r}", reason="schema",
                            got=_short(obj["schema"]))
@@ -399,7 +530,8 @@ def _message_error(cls: type[BaseModel], exc: ValidationError) -> MessageError:
 def _reason(error_type: str) -> str:
     if error_type == "finite_number":
         return "not_finite"
-    if error_type.startswith(("greater_than", "less_than", "too_short", "too_long")):
+    if error_type.startswith(("greater_than", "less_than", "too_short", "too_long",
+                              "string_too_")):
         return "range"
     if error_type.endswith(("_type", "_parsing")) or error_type in ("literal_error", "enum"):
         return "type"

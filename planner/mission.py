@@ -99,7 +99,6 @@ class Mission:
             resume.restore_belief(core.belief)
             core.step = resume.steps_done
             self.rejected.update(resume.rejected)
-        self._seen_seq: dict[str, int] = {}
         self.on_step: Callable[[StepPlan], None] | None = None
 
     # -- start -----------------------------------------------------------------------------------
@@ -210,7 +209,9 @@ class Mission:
         """What the links refused or dropped so far: MAVLink (bridge) and Zenoh (bus)."""
         return {"mavlink_rejected": dict(getattr(self.bridge, "rejected", {})),
                 "zenoh_rejected": dict(self.bus.rejected),
-                "zenoh_dropped": int(self.bus.dropped)}
+                # frames replaced by a newer one of the same boat before a step fused them:
+                # normal (cameras send several frames a step), a flood shows as a jump
+                "detections_superseded": int(self.bus.dropped)}
 
     def _save_state(self) -> None:
         if self.options.state_dir is None:
@@ -236,22 +237,19 @@ class Mission:
         return out
 
     def _drain_detections(self) -> dict[int, list[Detection]]:
-        """The newest frame of each boat since the last step; unknown boats are rejected."""
-        queue = self.bus.detections()
+        """Each boat's frame to fuse this step: its newest accepted one since the last step.
+        The bus's detection inbox applies the acceptance rules (docs/zenoh.md); what it
+        refuses is counted there (``edge_counts``), not again here."""
         index = {v.id: v.index for v in self.site.vehicles}
-        latest: dict[int, Any] = {}
-        while not queue.empty():
-            msg = queue.get_nowait()
-            if msg.vehicle not in index:
+        self.bus.expect_vehicles(index)  # idempotent: frames of other ids are refused
+        frames = self.bus.take_step_frames()
+        out: dict[int, list[Detection]] = {}
+        for vehicle, msg in frames.items():
+            if vehicle not in index:  # cannot happen after expect_vehicles; kept as a guard
                 self.rejected["unknown vehicle"] += 1
                 continue
-            if msg.seq < self._seen_seq.get(msg.vehicle, -1):
-                self.rejected["out of order frame"] += 1
-                continue
-            self._seen_seq[msg.vehicle] = msg.seq
-            latest[index[msg.vehicle]] = msg
-        return {i: [Detection(d.lat, d.lon, d.confidence) for d in m.detections]
-                for i, m in latest.items()}
+            out[index[vehicle]] = [Detection(d.lat, d.lon, d.confidence) for d in msg.detections]
+        return out
 
     async def _send_waypoints(self, plan: StepPlan) -> np.ndarray:
         """Send each present boat its target; a boat that fails is logged, the rest go on."""

@@ -119,8 +119,9 @@ def test_model_round_trips_and_omits_cell_centres_by_default() -> None:
     assert ModelMsg.decode(msg.encode()) == msg
 
 
-GOOD_DETECTION = {"schema": "trashfleet.detections/1", "vehicle": "scout-a", "seq": 4,
-                  "stamp": 1.7e9, "detections": [{"lat": 50.3, "lon": -4.1, "confidence": 0.9}]}
+GOOD_DETECTION = {"schema": "trashfleet.detections/2", "vehicle": "scout-a", "run": "cam-1",
+                  "seq": 4, "stamp": 1.7e9,
+                  "detections": [{"lat": 50.3, "lon": -4.1, "confidence": 0.9}]}
 
 
 def _with(**changes: Any) -> bytes:
@@ -148,13 +149,51 @@ def _with(**changes: Any) -> bytes:
     (_with(detections__0__lon=-181), "detections[0].lon", "range"),
     (_with(detections__0__confidence=2.0), "detections[0].confidence", "range"),
     (_with(detections__0__confidence=float("nan")), "detections[0].confidence", "not_finite"),
+    (_with(run=KeyError), "run", "missing"),
+    (_with(run=""), "run", "range"),
+    (_with(schema="trashfleet.detections/1"), "schema", "schema"),
+    (_with(detections=[{"lat": 0.0, "lon": 0.0, "confidence": 0.5}] * 1000), "detections",
+     "too_large"),
+    (_with(run="x" * (10 * 1024 * 1024)), "<payload>", "too_large"),
+    (b"[" * 60_000, "<payload>", "too_deep"),  # under the byte cap
+    (b'{"a": ' * 17 + b"1" + b"}" * 17, "<payload>", "too_deep"),
+    (_with().replace(b'"seq": 4', b'"seq": ' + b"9" * 5000), "<payload>", "json"),  # int limit
 ], ids=["json", "utf8", "array", "schema", "missing", "str-int", "bool-int", "lat", "lon",
-        "confidence", "nan"])
+        "confidence", "nan", "no-run", "empty-run", "schema-1", "1000-points", "10MB", "deep",
+        "deep-objects", "huge-int"])
 def test_decode_errors_name_the_field(payload: bytes, field: str, reason: str) -> None:
     with pytest.raises(MessageError) as info:
         DetectionMsg.decode(payload)
     assert (info.value.field, info.value.reason) == (field, reason)
     assert f"'{field}'" in str(info.value) and "expected" in str(info.value)
+
+
+def test_v1_detections_are_refused_saying_what_to_send() -> None:
+    with pytest.raises(MessageError, match="/1 is no longer accepted: add the detector's 'run'"):
+        DetectionMsg.decode(_with(schema="trashfleet.detections/1", run=KeyError))
+
+
+@pytest.mark.parametrize("cls", [ModelMsg, PlanMsg, DetectionMsg])
+def test_every_kind_refuses_deep_nesting_before_parsing(cls: type) -> None:
+    with pytest.raises(MessageError) as info:
+        cls.decode(b"[" * 30_000 + b"]" * 30_000)  # under every byte cap
+    assert info.value.reason == "too_deep"
+    nested_string = json.dumps({"schema": "x", "note": "[" * 100})  # brackets in a string
+    with pytest.raises(MessageError) as info:
+        cls.decode(nested_string)
+    assert info.value.reason == "schema"
+
+
+def test_a_160_by_160_model_fits_its_cap_and_a_bigger_payload_does_not() -> None:
+    grid = GridInfo(shape=[160, 160], cell_size_m=5.0, epsg=32630, origin_easting=420000.0,
+                    origin_northing=5578000.0, cell00_lat=50.349, cell00_lon=-4.146)
+    counts = [[999] * 160 for _ in range(160)]
+    msg = ModelMsg.build(run=Run.new(), version=1, step=0, site="test-basin", grid=grid,
+                         counts=counts, coverage=[[1] * 160 for _ in range(160)])
+    assert ModelMsg.decode(msg.encode()) == msg
+    with pytest.raises(MessageError) as info:
+        ModelMsg.decode(b" " * (ModelMsg.MAX_BYTES + 1))
+    assert info.value.reason == "too_large"
 
 
 def test_bus_config_keeps_listeners_on_loopback() -> None:
@@ -281,29 +320,170 @@ async def test_latest_model_never_goes_back_to_an_older_model() -> None:
             latest.close()
 
 
+def handled(bus: ZenohBus) -> int:
+    """Detections the bus has dealt with: accepted by the inbox or counted as refused."""
+    return bus.inbox.accepted + bus.rejected_total
+
+
+def frame(vehicle: str, run: str, seq: int, *, points: int = 1, stamp: float | None = None,
+          schema: str = "trashfleet.detections/2") -> bytes:
+    """A detection frame as a third-party detector would write it, from the doc alone."""
+    return json.dumps({
+        "schema": schema, "vehicle": vehicle, "run": run, "seq": seq,
+        "stamp": time.time() if stamp is None else stamp,
+        "detections": [{"lat": 50.3485, "lon": -4.1445, "confidence": 0.5}] * points}).encode()
+
+
+def raw_publisher(session: zenoh.Session, vehicle: str) -> zenoh.Publisher:
+    """Blocking under congestion, so that every sample of a burst arrives and is counted."""
+    return session.declare_publisher(f"{PREFIX}/vehicles/{vehicle}/detections",
+                                     congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 async def test_malformed_detections_are_counted_and_a_good_one_still_arrives(
         planner: tuple[ZenohBus, str]) -> None:
     bus, endpoint = planner
-    key = f"{PREFIX}/vehicles/scout-a/detections"
     bad = [b"{not json", _with(seq=KeyError), _with(detections__0__lat=95.0),
            _with(detections__0__confidence=2.0), _with(vehicle="scout-b"),
            _with(schema="trashfleet.detections/0")]
     async with asyncio.timeout(LIMIT_S):
         with plain_session("peer", [], [endpoint]) as boat, \
                 DetectionPublisher(boat, PREFIX, "scout-a") as detector:
-            raw = boat.declare_publisher(key)
+            raw = raw_publisher(boat, "scout-a")
             await eventually(lambda: raw.matching_status.matching and detector.matched,
                              "the planner's subscriber to be known")
             for payload in bad:
                 raw.put(payload)
             sent = detector.publish([(50.3485, -4.1445, 0.75), {"lat": 50.3486,
                                      "lon": -4.1446, "confidence": 1.0}])
-            got = await bus.detections().get()
-            await eventually(lambda: bus.rejected_total == len(bad), "every bad one counted")
+            await eventually(lambda: handled(bus) == len(bad) + 1, "every one handled")
 
-    assert got == sent and got.seq == 0 and len(got.detections) == 2
+    frames = bus.take_step_frames()
+    got = frames["scout-a"]
+    assert got == sent and got.seq == 0 and got.run == detector.run and len(got.detections) == 2
     assert bus.rejected == Counter(json=1, missing=1, range=2, vehicle_mismatch=1, schema=1)
-    assert bus.detections().empty()
+    assert bus.take_step_frames() == {}  # each frame is fused once
+
+
+async def test_hostile_payloads_are_counted_and_the_bus_goes_on(
+        planner: tuple[ZenohBus, str]) -> None:
+    bus, endpoint = planner
+    good = frame("scout-a", "cam-1", 0)
+    hostile = {
+        "too_large": [good.replace(b'"run": "cam-1"', b'"run": "cam-1", "pad": "'
+                                   + b"x" * (10 * 1024 * 1024) + b'"'),  # 10 MB, valid JSON
+                      frame("scout-a", "cam-1", 1, points=1000)],
+        "too_deep": [b"[" * 60_000, b"[" * 30_000 + b"]" * 30_000],  # under the byte cap
+        "json": [good.replace(b'"seq": 0', b'"seq": ' + b"7" * 5000)],
+        "schema": [frame("scout-a", "cam-1", 1, schema="trashfleet.detections/1")],
+    }
+    async with asyncio.timeout(LIMIT_S):
+        with plain_session("peer", [], [endpoint]) as boat:
+            raw = raw_publisher(boat, "scout-a")
+            await eventually(lambda: raw.matching_status.matching, "the planner's subscriber")
+            for payloads in hostile.values():
+                for payload in payloads:
+                    raw.put(payload)
+            raw.put(good)
+            await eventually(lambda: handled(bus) == 7, "every one handled")
+
+    assert bus.rejected == Counter({reason: len(p) for reason, p in hostile.items()})
+    assert bus.take_step_frames()["scout-a"].seq == 0
+
+
+async def test_a_forged_huge_seq_does_not_blind_the_boat(planner: tuple[ZenohBus, str]) -> None:
+    bus, endpoint = planner
+    async with asyncio.timeout(LIMIT_S):
+        with plain_session("peer", [], [endpoint]) as boat, \
+                plain_session("peer", [], [endpoint]) as forger, \
+                DetectionPublisher(boat, PREFIX, "scout-a") as detector:
+            fake = raw_publisher(forger, "scout-a")
+            await eventually(lambda: fake.matching_status.matching and detector.matched,
+                             "the planner's subscriber to be known")
+            detector.publish([])
+            await eventually(lambda: handled(bus) == 1, "the first frame")
+            fake.put(frame("scout-a", detector.run, 2**62))  # well formed, the boat's own run
+            await eventually(lambda: handled(bus) == 2, "the forged frame")
+            honest = [detector.publish([(50.3485, -4.1445, 0.75)]) for _ in range(3)]
+            await eventually(lambda: handled(bus) == 5, "the honest frames")
+
+    assert bus.rejected == Counter({"seq jump": 1})
+    assert bus.take_step_frames()["scout-a"] == honest[-1]
+
+
+async def test_a_restarted_detector_is_heard_in_the_next_step(
+        planner: tuple[ZenohBus, str]) -> None:
+    bus, endpoint = planner
+    async with asyncio.timeout(LIMIT_S):
+        with plain_session("peer", [], [endpoint]) as boat:
+            with DetectionPublisher(boat, PREFIX, "scout-a") as before:
+                await eventually(lambda: before.matched, "the planner's subscriber")
+                for _ in range(50):
+                    before.publish([])
+                await eventually(lambda: handled(bus) == 50, "the first run's frames")
+            assert bus.take_step_frames()["scout-a"].seq == 49
+            with DetectionPublisher(boat, PREFIX, "scout-a") as after:  # the restart
+                await eventually(lambda: after.matched, "the planner's subscriber")
+                sent = after.publish([(50.3485, -4.1445, 0.75)])
+                await eventually(lambda: handled(bus) == 51, "the new run's frame")
+
+    got = bus.take_step_frames()["scout-a"]
+    assert got == sent and got.seq == 0 and got.run != before.run
+    assert bus.rejected_total == 0
+
+
+async def test_a_flood_on_one_key_does_not_push_out_another_boats_frame(
+        planner: tuple[ZenohBus, str]) -> None:
+    bus, endpoint = planner
+    flood = 2000
+    async with asyncio.timeout(LIMIT_S):
+        with plain_session("peer", [], [endpoint]) as boats, \
+                plain_session("peer", [], [endpoint]) as flooder:
+            other, noisy = raw_publisher(boats, "scout-2"), raw_publisher(flooder, "scout-1")
+            await eventually(lambda: other.matching_status.matching
+                             and noisy.matching_status.matching, "the planner's subscriber")
+            other.put(frame("scout-2", "cam-2", 0, points=3))
+            await eventually(lambda: handled(bus) == 1, "scout-2's frame")
+            for seq in range(flood):  # empty frames, well formed, as fast as zenoh takes them
+                noisy.put(frame("scout-1", "flood", seq, points=0))
+            await eventually(lambda: handled(bus) == 1 + flood, "the flood")
+
+    frames = bus.take_step_frames()
+    assert len(frames["scout-2"].detections) == 3
+    assert bus.rejected["rate limited"] > 0
+
+
+async def test_a_model_from_the_far_future_does_not_replace_the_readers_model() -> None:
+    endpoint = free_endpoint()
+    honest = Run("planner", started=time.time() - 60.0)
+    async with asyncio.timeout(LIMIT_S):
+        with plain_session("peer", [endpoint], []) as source, \
+                plain_session("peer", [], [endpoint]) as reader:
+            pub = source.declare_publisher(f"{PREFIX}/model")
+            latest = await LatestModel.open(reader, PREFIX, query_timeout=0.5)
+            await eventually(lambda: pub.matching_status.matching, "the subscriber to be known")
+
+            def seen() -> int:
+                return latest.accepted + latest.ignored + sum(latest.rejected.values())
+
+            pub.put(model(honest, 1).encode())
+            far = ModelMsg.build(run=Run("forged", started=time.time() + 10**6), version=1,
+                                 step=0, site="test-basin", grid=small_grid(),
+                                 counts=[[0] * 3] * 2, coverage=[[0] * 3] * 2)
+            pub.put(far.encode())
+            stamped_ahead = model(Run("forged-stamp", started=time.time()), 1).model_copy(
+                update={"stamp": time.time() + 3600.0})
+            pub.put(stamped_ahead.encode())
+            pub.put(model(honest, 2).encode())
+            await eventually(lambda: seen() == 4, "every model handled")
+            assert (latest.latest.run, latest.latest.version) == ("planner", 2)
+            assert latest.rejected == Counter({"future stamp": 2})
+            # What this rule cannot stop: a fake with a plausible later run_started still wins.
+            # Only authentication (the router's ACL) keeps it off the key.
+            pub.put(model(Run("plausible-fake", started=time.time()), 1).encode())
+            await eventually(lambda: seen() == 5, "the plausible fake")
+            assert latest.latest.run == "plausible-fake"
+            latest.close()
 
 
 async def test_router_with_two_clients_exchange_a_model() -> None:

@@ -71,7 +71,9 @@ def test_a_sigkilled_mission_resumes_with_every_step_once_and_the_same_model(tmp
     before = read_log(out / "mission.jsonl")
     assert before.end is None  # SIGKILL: nobody wrote an end record
     saved = MissionState.load(out)
-    assert saved.steps_done >= kill_at
+    # the kill may land between a step's record and its state: that step is planned again
+    assert saved.steps_done in (len(before.steps), len(before.steps) - 1)
+    assert saved.steps_done >= kill_at - 1
     digest_at_kill = {s["step"]: s["model_digest"] for s in before.steps}
 
     done = resume(out)
