@@ -59,7 +59,8 @@ def start_and_signal(out: Path, at_step: int, sig: int) -> subprocess.CompletedP
 
 
 def resume(out: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(sim_command("--resume", str(out)), capture_output=True, text=True,
+    return subprocess.run(sim_command("--resume", str(out)), check=False, capture_output=True,
+                          text=True,
                           timeout=180)
 
 
