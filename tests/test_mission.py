@@ -255,3 +255,30 @@ async def test_run_with_site_credentials_serves_only_logged_in_viewers(pond, tmp
     assert seen["viewer"].latest is not None and seen["viewer"].latest.version >= 1
     assert seen["stranger"] == "refused"
     viewer.close()
+
+
+async def test_a_policy_that_fails_ends_the_mission_as_an_error_with_the_boats_held(pond, tmp_path):
+    """Any exception, not only a bridge error: end record 'error: ...', boats told to HOLD
+    (never sent home on an error unless the site says return_home_on_error)."""
+    from policies.registry import make_policy
+
+    greedy = make_policy("greedy", seed=0)
+
+    class Failing(type(greedy)):
+        def act(self, state):
+            if int(state.step[0]) == 3:
+                raise RuntimeError("the network file is corrupt")
+            return super().act(state)
+
+    pond = dataclasses.replace(pond, config=pond.config.model_copy(update={
+        "mission": pond.config.mission.model_copy(update={"return_home": True})}))
+    fleet_ref = {}
+    options = SimOptions(out=tmp_path, speedup=SPEEDUP, steps=10, free_ports=True)
+    async with asyncio.timeout(60):
+        with pytest.raises(RuntimeError, match="corrupt"):
+            await simulate(pond, options, policy=Failing(seed=0),
+                           mission_hook=lambda _m, f: fleet_ref.setdefault("fleet", f))
+    log = read_log(tmp_path / "mission.jsonl")
+    assert log.end["reason"] == "error: RuntimeError: the network file is corrupt"
+    assert log.end["steps"] == len(log.steps) == 3
+    assert all(boat.mode == "HOLD" for boat in fleet_ref["fleet"].boats)  # not RTL
