@@ -116,6 +116,11 @@ class DetectionInbox:
         """The vehicle ids accepted, or None while any (up to ``max_vehicles``) are."""
         return self._fleet
 
+    def current_run(self, vehicle: str) -> str | None:
+        """The detector run whose frames are accepted for ``vehicle`` now (None: none yet)."""
+        track = self._tracks.get(vehicle)
+        return None if track is None else track.run
+
     def expect(self, vehicles: Iterable[str]) -> None:
         """Accept frames of these vehicle ids only, from now on; idempotent. Pending frames of
         other ids are counted as ``"unknown vehicle"`` and forgotten."""

@@ -140,6 +140,20 @@ class SimulatedFleet:
             self._publishers.append(DetectionPublisher(session, self.site.key_prefix, v.id))
         self._task = asyncio.create_task(self._cameras())
 
+    @property
+    def detector_runs(self) -> list[str]:
+        """Each boat's detector run id now, in site order."""
+        return [p.run for p in self._publishers]
+
+    def restart_detector(self, index: int) -> tuple[str, str]:
+        """Boat ``index``'s detector software restarts: a new run id, seq from 0 again.
+        Returns (old run, new run)."""
+        old = self._publishers[index]
+        self._publishers[index] = DetectionPublisher(self._sessions[index], self.site.key_prefix,
+                                                     self.site.vehicles[index].id)
+        old.close()
+        return old.run, self._publishers[index].run
+
     def open_client(self, role: str = "viewer", vehicle: str | None = None) -> Any:
         """A Zenoh session connected to the planner as ``role`` (blocking; the caller closes
         it). With the mission's credentials it logs in as that role; without, as anyone."""
