@@ -2,12 +2,15 @@
 
 Public API: :class:`Bridge` (links, routing by system id, heartbeat, link-loss watchdog),
 :class:`Vehicle` (arm, modes, goto, hold, RTL, fence, telemetry), :class:`Telemetry`
-snapshots, the :mod:`bridge.errors` exceptions, and the mission protocol types.
+snapshots, the :mod:`bridge.errors` exceptions, the mission protocol types, and MAVLink 2
+signing (:mod:`bridge.signing`: key files, the signature rules). What the bridge lets in is
+range-checked by :mod:`bridge.edge`.
 """
 
 from .bridge import LOST_AFTER_S, Bridge, VehicleEvent
 from .errors import (
     ArmingRefused,
+    BackgroundTaskFailed,
     BridgeError,
     BridgeTimeout,
     CommandRefused,
@@ -23,14 +26,16 @@ from .errors import (
 )
 from .link import Link
 from .mission_protocol import Fence, MissionItem
+from .signing import SigningPolicy, generate_signing_key, load_signing_key, passphrase_key
 from .telemetry import Telemetry, distance_m
 from .transport import Address, parse_address
 from .vehicle import Area, StatusText, StreamRates, Vehicle
 
 __all__ = [
-    "LOST_AFTER_S", "Address", "Area", "ArmingRefused", "Bridge", "BridgeError", "BridgeTimeout",
-    "CommandRefused", "CommandTimeout", "Fence", "Link", "MissionItem", "MissionTransferError",
-    "ModeError", "StatusText", "StreamRates", "TargetNotAccepted", "TargetOutsideArea",
-    "Telemetry", "TransportError", "Vehicle", "VehicleEvent", "VehicleLost", "VehicleNotFound",
-    "WrongMode", "distance_m", "parse_address",
+    "LOST_AFTER_S", "Address", "Area", "ArmingRefused", "BackgroundTaskFailed", "Bridge",
+    "BridgeError", "BridgeTimeout", "CommandRefused", "CommandTimeout", "Fence", "Link",
+    "MissionItem", "MissionTransferError", "ModeError", "SigningPolicy", "StatusText",
+    "StreamRates", "TargetNotAccepted", "TargetOutsideArea", "Telemetry", "TransportError",
+    "Vehicle", "VehicleEvent", "VehicleLost", "VehicleNotFound", "WrongMode", "distance_m",
+    "generate_signing_key", "load_signing_key", "parse_address", "passphrase_key",
 ]

@@ -109,3 +109,14 @@ class MissionTransferError(BridgeError):
         if result is not None:
             message = f"{message}: {_enum_name('MAV_MISSION_RESULT', result)}"
         super().__init__(message)
+
+
+class BackgroundTaskFailed(BridgeError):
+    """A background task of the bridge (heartbeat, link watchdog, ...) died.
+
+    ``task`` names it; the exception it died of is ``__cause__`` (and ``Bridge.failure``).
+    """
+
+    def __init__(self, task: str, cause: BaseException) -> None:
+        self.task = task
+        super().__init__(f"bridge task {task!r} died: {type(cause).__name__}: {cause}")

@@ -47,7 +47,11 @@ class Telemetry:
 
 
 def fold(state: Telemetry, msg: mavlink.MAVLink_message, autopilot: int, now: float) -> Telemetry:
-    """The state after one message; the same object when the message carries no telemetry."""
+    """The state after one message; the same object when the message carries no telemetry.
+
+    Values are taken as they come: the bridge drops messages that break the range rules of
+    :mod:`bridge.edge` before they get here.
+    """
     kind = msg.get_type()
     if kind == "GLOBAL_POSITION_INT":
         return replace(

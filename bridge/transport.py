@@ -36,6 +36,7 @@ Peer = Hashable
 """Who bytes came from on a transport: an (host, port) pair for UDP, a counter for TCP."""
 
 DataCallback = Callable[[bytes, Peer], None]
+FailureCallback = Callable[[str, BaseException], None]
 
 _KINDS = ("udpin", "udpout", "tcp", "tcpin", "serial")
 _ALIASES = {"udp": "udpin", "tcpout": "tcp"}
@@ -97,6 +98,19 @@ class Transport(ABC):
     def __init__(self, address: Address, on_data: DataCallback) -> None:
         self.address = address
         self._on_data = on_data
+        self.on_failure: FailureCallback | None = None  # a background task of ours died
+
+    def _watch(self, task: asyncio.Task) -> asyncio.Task:
+        """Report ``task`` to ``on_failure`` if it dies of anything but cancellation."""
+        def done(t: asyncio.Task) -> None:
+            if t.cancelled() or t.exception() is None:
+                return
+            if self.on_failure is not None:
+                self.on_failure(t.get_name(), t.exception())
+            else:
+                log.error("%s: task %s died", self.address, t.get_name(), exc_info=t.exception())
+        task.add_done_callback(done)
+        return task
 
     @abstractmethod
     async def open(self) -> None:
@@ -114,6 +128,15 @@ class Transport(ABC):
     def local_port(self) -> int:
         """The bound port (useful after binding port 0); 0 where it has no meaning."""
         return 0
+
+    @property
+    def peers(self) -> list[Peer]:
+        """The peers ``send(data)`` reaches now."""
+        return []
+
+    def has_peer(self, peer: Peer) -> bool:
+        """Whether ``peer``'s byte stream still exists (a closed TCP connection does not)."""
+        return peer in self.peers
 
 
 class _Datagrams(asyncio.DatagramProtocol):
@@ -178,6 +201,13 @@ class _UdpTransport(Transport):
             return 0
         return self._sock.get_extra_info("sockname")[1]
 
+    @property
+    def peers(self) -> list[Peer]:
+        return list(self._peers)
+
+    def has_peer(self, peer: Peer) -> bool:
+        return True  # a UDP sender has no connection to lose: only its silence tells
+
 
 class _StreamPeer:
     """One TCP connection: its writer and the task reading it."""
@@ -213,7 +243,7 @@ class _TcpClient(Transport):
             await self._connect()
         except OSError as exc:
             raise TransportError(f"cannot connect {self.address}: {exc}") from exc
-        self._task = asyncio.create_task(self._run(), name=f"tcp {self.address}")
+        self._task = self._watch(asyncio.create_task(self._run(), name=f"tcp {self.address}"))
 
     async def _connect(self) -> asyncio.StreamReader:
         reader, self._writer = await asyncio.open_connection(self.address.host, self.address.port)
@@ -243,6 +273,13 @@ class _TcpClient(Transport):
     def send(self, data: bytes, peer: Peer | None = None) -> None:
         if self._writer is not None and not self._writer.is_closing():
             self._writer.write(data)
+
+    @property
+    def peers(self) -> list[Peer]:
+        return [self._peer] if self._writer is not None else []
+
+    def has_peer(self, peer: Peer) -> bool:
+        return peer == self._peer  # a new connection is a new peer; the old one is gone
 
     async def close(self) -> None:
         if self._task is not None:
@@ -303,6 +340,10 @@ class _TcpServer(Transport):
             return 0
         return self._server.sockets[0].getsockname()[1]
 
+    @property
+    def peers(self) -> list[Peer]:
+        return list(self._clients)
+
 
 class _SerialTransport(Transport):
     """``serial``: pyserial in a reader thread and a writer thread (no asyncio serial API)."""
@@ -355,6 +396,10 @@ class _SerialTransport(Transport):
     def send(self, data: bytes, peer: Peer | None = None) -> None:
         if self._port is not None:
             self._out.put(data)
+
+    @property
+    def peers(self) -> list[Peer]:
+        return [self.PEER] if self._port is not None else []
 
     async def close(self) -> None:
         self._stop.set()

@@ -33,6 +33,7 @@ from .errors import (
 )
 from .link import Link
 from .modes import mode_number, same_mode
+from .signing import SigningPolicy, check_key, is_signed, timestamp_now
 from .telemetry import Telemetry, distance_m, fold
 from .transport import Peer
 
@@ -113,6 +114,7 @@ class Vehicle:
         *,
         area: Area | None = None,
         clock_origin: float = 0.0,
+        signing: SigningPolicy | None = None,
     ) -> None:
         self.sysid = sysid
         self.compid = compid
@@ -120,7 +122,9 @@ class Vehicle:
         self.vehicle_type: int = heartbeat.type
         self.area = area
         self.route = route
+        self.route_heard = 0.0  # loop time of the last frame accepted from ``route``
         self.last_heartbeat = 0.0
+        self.signed = False  # whether the last heartbeat carried a good signature
         self.status_texts: deque[StatusText] = deque(maxlen=50)
         self._state = Telemetry(sysid=sysid)
         self._listeners: list[_Listener] = []
@@ -129,6 +133,7 @@ class Vehicle:
         self._mission_lock = asyncio.Lock()
         self._clock_origin = clock_origin
         self._confirm_targets = True
+        self._signing = signing if signing is not None else SigningPolicy()
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -158,10 +163,15 @@ class Vehicle:
 
     # -- plumbing used by the bridge and the mission protocol ----------------------------------
 
+    @property
+    def signing_key(self) -> bytes | None:
+        """The key what we send this vehicle is signed with (None: unsigned)."""
+        return self._signing.key_for(self.sysid)
+
     def send(self, msg: mavlink.MAVLink_message) -> None:
-        """Send a raw message to this vehicle over the link its heartbeat last came from."""
+        """Send a raw message to this vehicle over its route, signed with its key."""
         link, peer = self.route
-        link.send(msg, peer)
+        link.send(msg, peer, key=self.signing_key)
 
     @contextlib.contextmanager
     def listen(self, *types: str, maxsize: int = 0) -> Iterator[asyncio.Queue]:
@@ -173,11 +183,14 @@ class Vehicle:
         finally:
             self._listeners.remove(listener)
 
-    def handle(self, msg: mavlink.MAVLink_message, now: float) -> None:
-        """Take one message from this vehicle (called by the bridge's router)."""
+    def handle(self, msg: mavlink.MAVLink_message, now: float, *,
+               authenticated: bool = False) -> None:
+        """Take one message from this vehicle (called by the bridge's router, which has
+        checked it; ``authenticated``: it carried a good signature)."""
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             self.last_heartbeat = now
+            self.signed = authenticated
         elif kind == "STATUSTEXT":
             self.status_texts.append(StatusText(now, msg.severity, _text(msg)))
         self._state = fold(self._state, msg, self.autopilot, now)
@@ -409,6 +422,59 @@ class Vehicle:
     async def return_to_launch(self) -> None:
         """Go home (RTL mode)."""
         await self.set_mode("RTL")
+
+    # -- signing -------------------------------------------------------------------------------
+
+    async def setup_signing(self, key: bytes | None, *, initial_timestamp: int | None = None,
+                            timeout: float = 5.0, retry_s: float = 0.5) -> None:
+        """Give the vehicle a MAVLink 2 signing key with SETUP_SIGNING (None: turn its
+        signing off), sign what we send it with that key from now on, and wait for a
+        heartbeat signed with it.
+
+        SETUP_SIGNING is sent signed with the current key (ArduPilot takes it only signed
+        once it has a key; while it has none it takes it from any link) and is not acked, so
+        it is re-sent every ``retry_s`` until the signed heartbeat shows. ArduPilot refuses
+        it while armed; so does this call (BridgeError). BridgeTimeout when the vehicle never
+        signs with the new key; the bridge keeps using the new key either way, since the
+        vehicle may have taken it.
+        """
+        if self._state.armed:
+            raise BridgeError(f"system {self.sysid} is armed: ArduPilot refuses SETUP_SIGNING "
+                              "while armed; disarm first")
+        self._check_link()
+        secret = bytes(32) if key is None else check_key(key)
+        stamp = 0 if key is None else (initial_timestamp or timestamp_now())
+        setup = mavlink.MAVLink_setup_signing_message(self.sysid, self.compid, secret, stamp)
+        old_key = self.signing_key
+        loop = asyncio.get_running_loop()
+        started = loop.time()
+        deadline = started + timeout
+        with self.listen("HEARTBEAT") as heartbeats:
+            # From here on its frames are checked against the new key: a heartbeat that
+            # passes shows the vehicle took it.
+            self._signing.set_key(self.sysid, key)
+            while loop.time() < deadline:
+                link, peer = self.route
+                link.send(setup, peer, key=old_key)  # the vehicle checks it with the key it has
+                if await self._heartbeat_keyed(heartbeats, key is not None, loop,
+                                               min(deadline, loop.time() + retry_s)):
+                    return
+        raise BridgeTimeout(
+            f"system {self.sysid} did not {'sign with the new key' if key else 'stop signing'} "
+            f"within {timeout:.1f} s ({self._texts_since(started) or 'no reason given'})")
+
+    async def _heartbeat_keyed(self, heartbeats: asyncio.Queue, keyed: bool, loop,
+                               until: float) -> bool:
+        """Whether a heartbeat signed with our key (``keyed``) or unsigned (not ``keyed``)
+        arrives before ``until``."""
+        while (left := until - loop.time()) > 0:
+            try:
+                heartbeat = await asyncio.wait_for(heartbeats.get(), left)
+            except TimeoutError:
+                return False
+            if self.signed if keyed else not is_signed(heartbeat.get_msgbuf()):
+                return True
+        return False
 
     # -- movement ------------------------------------------------------------------------------
 

@@ -16,7 +16,18 @@ station's ``udpin`` port like SITL's ``--out``). What a ground station can see i
   HOLD, LOITER, RTL (home), AUTO (NAV_WAYPOINT items, then HOLD);
 - the mission protocol for missions, fences and rally points, with fence validation;
 - MAV_CMD_DO_REPOSITION (COMMAND_INT, as Rover), DO_FENCE_ENABLE, DO_CHANGE_SPEED,
-  DO_SET_HOME, NAV_RETURN_TO_LAUNCH.
+  DO_SET_HOME, NAV_RETURN_TO_LAUNCH;
+- MAVLink 2 signing as ArduPilot does it (``GCS_Signing.cpp`` and the C library's
+  ``mavlink_signature_check``): with a key the boat signs everything it sends and silently
+  drops (counting in ``stats``) frames that are unsigned, wrongly signed, or whose timestamp
+  is not newer than the last of their (sysid, compid, link_id) stream, or, for a new stream,
+  more than 60 s behind its own; RADIO_STATUS and RADIO pass unsigned. One signing state
+  is shared by every link, as ArduPilot's. SETUP_SIGNING sets the key (an all-zero key with
+  timestamp 0 turns signing off) unless armed ("ERROR: Won't setup signing when armed"); it
+  arrives from a signed link, or from any link while the boat has no key. The timestamp starts
+  60 s past the one it was given (ArduPilot's restart rule, since it saves it every 30 s) and
+  follows the GPS clock once it has a fix. Not modelled: ArduPilot's channel 0 (USB), which
+  takes unsigned frames, and the per-link MAVn_OPTIONS switch.
 
 Time: simulated time runs ``speedup`` times faster than wall time. Physics, boot delay,
 battery and stream *rates* are in simulated time (a 5 Hz position stream at speedup 10 arrives
@@ -32,8 +43,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Self
@@ -78,6 +91,16 @@ FIRMWARE = "ArduRover V4.5.7 (trashfleet sim)"
 _FW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
 _RETRY_WALL_S = 1.0  # mission protocol re-request period (wall)
 _HEARTBEAT_WALL_S = 1.0
+_SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC; signing timestamps count 10 us from there
+_SIGNING_RESTART_S = 60  # ArduPilot starts 60 s past its saved timestamp
+_NEW_STREAM_SLACK = 60 * 100_000  # a new stream may start at most 60 s behind us (10 us)
+_ACCEPT_UNSIGNED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavlink.MAVLINK_MSG_ID_RADIO})
+SIGNING_REJECTS = ("unsigned", "bad signature", "old signature timestamp")
+
+
+def signing_timestamp_now() -> int:
+    """The wall clock as a MAVLink signing timestamp (10 us units since 2015-01-01)."""
+    return int((time.time() - _SIGNING_EPOCH) * 100_000)
 
 
 @dataclass
@@ -88,8 +111,42 @@ class _Peer:
     parser: mavlink.MAVLink = field(default_factory=lambda: _codec(0, 0))
 
 
-def _codec(sysid: int, compid: int) -> mavlink.MAVLink:
-    codec = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+class _Codec(mavlink.MAVLink):
+    """pymavlink's codec with ArduPilot's signature check: the signature first, then the
+    timestamp rules (pymavlink records the timestamp before it checks the signature, which
+    would let a forged frame push a stream's timestamp ahead of the real sender)."""
+
+    on_reject: Callable[[str], None] | None = None
+    _failed: str | None = None
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        signing = self.signing
+        digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        if digest != bytes(msgbuf[-6:]):
+            self._failed = "bad signature"
+            return False
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        stamp = int.from_bytes(msgbuf[-12:-6], "little")
+        last = signing.stream_timestamps.get(stream)
+        if (stamp <= last) if last is not None else (stamp + _NEW_STREAM_SLACK < signing.timestamp):
+            self._failed = "old signature timestamp"
+            return False
+        signing.stream_timestamps[stream] = stamp
+        signing.timestamp = max(signing.timestamp, stamp)  # we send no older than we heard
+        return True
+
+    def accept_unsigned(self, msg_id: int) -> bool:
+        """ArduPilot's accept_unsigned_callback; called for unsigned and failed frames."""
+        failed, self._failed = self._failed or "unsigned", None
+        if msg_id in _ACCEPT_UNSIGNED:
+            return True
+        if self.on_reject is not None:
+            self.on_reject(failed)
+        return False
+
+
+def _codec(sysid: int, compid: int) -> _Codec:
+    codec = _Codec(None, srcSystem=sysid, srcComponent=compid)
     codec.robust_parsing = True
     return codec
 
@@ -140,6 +197,8 @@ class SitlBoat:
         heading_deg: float = 0.0,
         tick_hz: float = 50.0,
         battery_wh: float = 200.0,
+        signing_key: bytes | None = None,
+        signing_timestamp: int | None = None,
     ) -> None:
         if transport not in ("udp", "tcp"):
             raise ValueError("transport must be 'udp' or 'tcp'")
@@ -160,10 +219,15 @@ class SitlBoat:
         self.guided_target: tuple[float, float] | None = None
         self.battery_wh = battery_wh
         self._battery_full_wh = battery_wh
-        self.stats = {"sent": 0, "received": 0}
+        self.stats = {"sent": 0, "received": 0, **{reason: 0 for reason in SIGNING_REJECTS}}
         self._port = port
         self._gcs_port = gcs_port
         self._codec = _codec(sysid, self.compid)
+        # One signing state for the encoder and every peer's parser: ArduPilot shares its
+        # key, timestamp and stream table across links.
+        self._signing = self._codec.signing
+        self._signing.allow_unsigned_callback = _Codec.accept_unsigned
+        self._set_signing(signing_key, signing_timestamp)
         self._peers: dict[object, _Peer] = {}
         self._udp: asyncio.DatagramTransport | None = None
         self._server: asyncio.Server | None = None
@@ -203,7 +267,7 @@ class SitlBoat:
             self._port = self._udp.get_extra_info("sockname")[1]
             if self._gcs_port is not None:
                 gcs = (LOOPBACK, self._gcs_port)
-                self._peers[gcs] = _Peer(lambda data, a=gcs: self._udp.sendto(data, a))
+                self._peers[gcs] = self._new_peer(lambda data, a=gcs: self._udp.sendto(data, a))
         else:
             self._server = await asyncio.start_server(self._tcp_client, LOOPBACK, self._port)
             self._port = self._server.sockets[0].getsockname()[1]
@@ -267,6 +331,24 @@ class SitlBoat:
         self._link_down_until = asyncio.get_running_loop().time() + seconds
 
     @property
+    def signing_key(self) -> bytes | None:
+        """The boat's signing key (None: it neither signs nor checks signatures)."""
+        return self._signing.secret_key
+
+    @property
+    def signing_timestamp(self) -> int:
+        """The signing timestamp it would send next (what ArduPilot saves every 30 s)."""
+        return self._signing.timestamp
+
+    def _set_signing(self, key: bytes | None, timestamp: int | None) -> None:
+        if key is not None and len(key) != 32:
+            raise ValueError(f"a MAVLink 2 signing key is 32 bytes, got {len(key)}")
+        self._signing.secret_key = None if key is None else bytes(key)
+        self._signing.sign_outgoing = key is not None
+        self._signing.timestamp = (signing_timestamp_now() if timestamp is None
+                                   else timestamp + _SIGNING_RESTART_S * 100_000)
+
+    @property
     def link_up(self) -> bool:
         """False while a ``drop_link`` lasts."""
         return asyncio.get_running_loop().time() >= self._link_down_until
@@ -276,12 +358,21 @@ class SitlBoat:
     def _udp_received(self, data: bytes, addr: tuple) -> None:
         peer = self._peers.get(addr)
         if peer is None:
-            peer = self._peers[addr] = _Peer(lambda d, a=addr: self._udp.sendto(d, a))
+            peer = self._peers[addr] = self._new_peer(lambda d, a=addr: self._udp.sendto(d, a))
         self._received(peer, data)
+
+    def _new_peer(self, send: Callable[[bytes], None]) -> _Peer:
+        peer = _Peer(send)
+        peer.parser.signing = self._signing
+        peer.parser.on_reject = self._signing_reject
+        return peer
+
+    def _signing_reject(self, reason: str) -> None:
+        self.stats[reason] += 1
 
     async def _tcp_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter):
         key = object()
-        peer = self._peers[key] = _Peer(writer.write)
+        peer = self._peers[key] = self._new_peer(writer.write)
         self._writers.add(writer)
         try:
             while data := await reader.read(4096):
@@ -308,6 +399,8 @@ class SitlBoat:
     def _send(self, msg: mavlink.MAVLink_message) -> None:
         if not self.link_up or not self._peers:
             return
+        if self._signing.sign_outgoing and self.gps_fix:  # GPS time moves the clock on
+            self._signing.timestamp = max(self._signing.timestamp, signing_timestamp_now())
         data = msg.pack(self._codec)
         self._codec.seq = (self._codec.seq + 1) % 256
         for peer in list(self._peers.values()):
@@ -529,7 +622,20 @@ class SitlBoat:
             "MISSION_REQUEST": self._on_mission_request,
             "MISSION_CLEAR_ALL": self._on_clear_all,
             "MISSION_SET_CURRENT": self._on_set_current,
+            "SETUP_SIGNING": self._on_setup_signing,
         }
+
+    def _on_setup_signing(self, msg) -> None:
+        # Reaches here only signed with our key, or while we have none: the parser drops
+        # the rest.
+        if self.armed:
+            self._send_text(mavlink.MAV_SEVERITY_WARNING, "ERROR: Won't setup signing when armed")
+            return
+        key = bytes(msg.secret_key)
+        if msg.initial_timestamp == 0 and not any(key):
+            self._set_signing(None, None)
+        else:
+            self._set_signing(key, msg.initial_timestamp)
 
     def _on_command_long(self, msg) -> None:
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,

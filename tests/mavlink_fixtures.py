@@ -10,12 +10,15 @@ from __future__ import annotations
 import asyncio
 import functools
 import math
+import socket
 from collections.abc import AsyncIterator, Awaitable, Callable
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from shapely.geometry import Point, Polygon
 
 from bridge import Bridge
+from bridge.link import encode, make_codec
 from sim.boat_model import BoatParams
 from sim.sitl_boat import SitlBoat
 
@@ -97,3 +100,65 @@ async def ready_boat(bridge: Bridge, boat: SitlBoat, mode: str = "GUIDED"):
     await vehicle.arm(timeout=5)
     await vehicle.set_mode(mode)
     return vehicle
+
+
+# -- a stranger on the link -------------------------------------------------------------------
+BOAT = mavlink.MAV_TYPE_SURFACE_BOAT
+ARDUPILOT = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+
+def heartbeat(base_mode: int = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode: int = 4,
+              status: int = mavlink.MAV_STATE_STANDBY) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_heartbeat_message(BOAT, ARDUPILOT, base_mode, custom_mode, status, 3)
+
+
+def position(lat: float, lon: float, *, lat_int: int | None = None, hdg: int = 9000,
+             vx: int = 0) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_global_position_int_message(
+        0, round(lat * 1e7) if lat_int is None else lat_int, round(lon * 1e7), 0, 0, vx, 0, 0,
+        hdg)
+
+
+def sys_status(battery_pct: int) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_sys_status_message(0, 0, 0, 0, 12600, 50, battery_pct,
+                                              0, 0, 0, 0, 0, 0)
+
+
+def text(words: str) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, words.encode())
+
+
+class Attacker:
+    """A stranger on loopback: its own UDP port, any system id, optionally a key."""
+
+    def __init__(self, sysid: int = 1, compid: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
+                 key: bytes | None = None) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.codec = make_codec(sysid, compid, signing_key=key)
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def send(self, msg: mavlink.MAVLink_message, port: int) -> bytes:
+        data = encode(self.codec, msg)
+        self.send_raw(data, port)
+        return data
+
+    def send_raw(self, data: bytes, port: int) -> None:
+        self.sock.sendto(data, ("127.0.0.1", port))
+
+    async def capture(self, wanted: str, timeout: float = 3.0) -> bytes:
+        """The raw bytes of the next ``wanted`` message that arrives at our socket."""
+        loop, parser = asyncio.get_running_loop(), make_codec(0, 0)
+        async with asyncio.timeout(timeout):
+            while True:
+                data = await loop.sock_recv(self.sock, 4096)
+                for msg in parser.parse_buffer(data) or ():
+                    if msg.get_type() == wanted:
+                        return bytes(msg.get_msgbuf())
+
+    def close(self) -> None:
+        self.sock.close()
