@@ -35,6 +35,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from planner.bus import BusConfig, open_session
@@ -97,7 +98,7 @@ class Chaos:
     def _guarded(self, target: Any, *args: Any) -> None:
         try:
             target(*args)
-        except Exception:  # an attacker that breaks is a bug of the benchmark: say so
+        except Exception:  # noqa: BLE001 - an attacker that breaks is a bug of the benchmark
             self.counts["attacker crashed"] += 1
             traceback.print_exc()
 
@@ -135,7 +136,7 @@ class Chaos:
             try:
                 self.sessions.append(open_session(config))
                 self.counts["stranger admitted"] += 1
-            except Exception:
+            except zenoh.ZError:
                 self.counts["stranger refused"] += 1
             time.sleep(2.0)
 
@@ -185,7 +186,7 @@ async def soak(args: argparse.Namespace, out: Path) -> tuple[Any, Chaos, str | N
     report = None
     try:
         report = await simulate(site, options, mission_hook=chaos.start)
-    except Exception as exc:  # a crash is what this run exists to count
+    except Exception as exc:  # noqa: BLE001 - a crash is what this run exists to count
         crash = f"{type(exc).__name__}: {exc}"
         traceback.print_exc()
     finally:

@@ -29,7 +29,9 @@ async def run_mission(site: Site, out: Path, steps: int | None = None,
     log = MissionLog.resume(log_path, state.log_bytes) if state else MissionLog(log_path)
     with log as mission_log:
         bus_config = BusConfig.from_site(site, security=planner_security(site))
-        async with ZenohBus.open(bus_config) as bus, Bridge(area=site.water_area) as bridge:
+        bridge = Bridge(area=site.water_area, signing=site.signing_keys or None,
+                        require_signing=site.require_signing)
+        async with ZenohBus.open(bus_config) as bus, bridge:
             options = MissionOptions(steps=steps, speedup=speedup, state_dir=out)
             mission = Mission(site, core, bridge, bus, mission_log, options, resume=state)
             return await mission.run()

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from bridge import Bridge
+from bridge import Bridge, generate_signing_key, load_signing_key
 from policies.base import Policy
 from sim.boat_model import BoatParams
 from sim.field_world import FieldWorld
@@ -107,11 +107,12 @@ class SimulatedFleet:
 
     def __init__(self, site: Site, options: SimOptions, endpoints: list[str],
                  saved: dict[str, np.ndarray] | None = None,
-                 credentials: BusCredentials | None = None):
+                 credentials: BusCredentials | None = None, signing_key: bytes | None = None):
         """``saved``: a :meth:`snapshot` to go on from (a resumed mission); ``credentials``:
-        the mission's Zenoh credentials (each boat's detector then logs in as that boat)."""
+        the mission's Zenoh credentials (each boat's detector then logs in as that boat);
+        ``signing_key``: the fleet's MAVLink 2 key (the boats sign and check with it)."""
         self.site, self.options, self.endpoints = site, options, endpoints
-        self.credentials = credentials
+        self.credentials, self.signing_key = credentials, signing_key
         self.world = FieldWorld.for_site(site)
         self.world.reset(options.seed)
         self.rng = np.random.default_rng(options.seed + 1)
@@ -130,7 +131,8 @@ class SimulatedFleet:
                                 acceptance_radius_m=0.2 * self.site.cell_size_m)
             boat = SitlBoat(v.sysid, home, gcs_port=_gcs_port(v.mavlink),
                             speedup=self.options.speedup,
-                            gps_fix_delay_s=self.options.gps_fix_delay_s, params=params)
+                            gps_fix_delay_s=self.options.gps_fix_delay_s, params=params,
+                            signing_key=self.signing_key)
             await boat.start()
             self.boats.append(boat)
         # the boats' onboard detectors: one Zenoh session each, logged in as that boat
@@ -235,14 +237,16 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
     state = MissionState.load(out) if options.resume else None
     policy = policy or site_policy(site, seed=options.seed)
     credentials = _mission_credentials(out, site, options) if options.secure else None
+    key = _mission_signing_key(out) if options.secure else None
     fleet = SimulatedFleet(site, options, endpoints, saved=state.extras if state else None,
-                           credentials=credentials)
+                           credentials=credentials, signing_key=key)
     core = PlannerCore(site, policy)
     bus_config = BusConfig.from_site(site, listen=endpoints, connect=[], **_planner_bus(credentials))
     start = time.monotonic()
     result: MissionResult | None = None
     with _open_log(out / "mission.jsonl", state) as mission_log:
-        async with ZenohBus.open(bus_config) as bus, Bridge(area=site.water_area) as bridge:
+        bridge = Bridge(area=site.water_area, signing=key, require_signing=key is not None)
+        async with ZenohBus.open(bus_config) as bus, bridge:
             await fleet.start()
             try:
                 mission = Mission(site, core, bridge, bus, mission_log,
@@ -266,6 +270,15 @@ def _mission_credentials(out: Path, site: Site, options: SimOptions) -> BusCrede
         return BusCredentials.load(index)
     return generate_credentials(out / CREDENTIALS_DIR, site.key_prefix, site.vehicle_ids,
                                 tls=options.zenoh_tls)
+
+
+def _mission_signing_key(out: Path) -> bytes:
+    """The simulated fleet's throwaway MAVLink 2 key, ``out/credentials/mavlink.key``."""
+    path = out / CREDENTIALS_DIR / "mavlink.key"
+    if path.is_file():
+        return load_signing_key(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return generate_signing_key(path)
 
 
 def _planner_bus(credentials: BusCredentials | None) -> dict[str, Any]:

@@ -646,6 +646,7 @@ class Site:
     deploy_cells: np.ndarray
     policy: dict[str, PolicySpec]
     warnings: tuple[str, ...] = ()
+    signing_keys: dict[int, bytes] = field(default_factory=dict)  # MAVLink 2 keys by sysid
 
     @property
     def name(self) -> str:
@@ -712,6 +713,12 @@ class Site:
         return self.config.mission.return_home
 
     @property
+    def require_signing(self) -> bool:
+        """Whether the bridge drops unsigned frames from the fleet (keys given and required)."""
+        signing = self.config.mavlink_signing
+        return bool(self.signing_keys) and (signing is None or signing.require)
+
+    @property
     def zenoh(self) -> ZenohConfig:
         return self.config.zenoh
 
@@ -757,6 +764,9 @@ def _build(path: Path, config: SiteConfig, report: _Report, limit: int) -> Site 
     deploy = _deploy_cells(config.deploy, geo, len(config.fleet), report) if geo else None
     if report or geo is None or deploy is None:
         return None
+    keys = _signing_keys(config, path.parent, report)
+    if report:
+        return None
     vehicles = _vehicles(config, geo)
     return Site(
         path=path,
@@ -766,7 +776,40 @@ def _build(path: Path, config: SiteConfig, report: _Report, limit: int) -> Site 
         deploy_cells=deploy,
         policy=_policies(config.policy, path.parent),
         warnings=tuple(_speed_warnings(vehicles, config)),
+        signing_keys=keys,
     )
+
+
+def _signing_keys(config: SiteConfig, base_dir: Path, report: _Report) -> dict[int, bytes]:
+    """Each boat's MAVLink signing key by system id (empty: no signing), read and checked
+    now so that a bad key file is a site error with its line, not a failure at sea."""
+    from bridge.signing import load_signing_key
+
+    signing = config.mavlink_signing
+    fleet_file = signing.key_file if signing is not None else None
+    kind = signing.key_kind if signing is not None else "auto"
+    keys: dict[int, bytes] = {}
+    read: dict[str, bytes | None] = {}  # a file shared by several boats is read (and reported) once
+    for i, v in enumerate(config.fleet):
+        file, loc = ((v.signing_key_file, ("fleet", i, "signing_key_file"))
+                     if v.signing_key_file is not None
+                     else (fleet_file, ("mavlink_signing", "key_file")))
+        if file is None:
+            if signing is not None:
+                report.add(("fleet", i), f"boat {v.id!r} has no signing key: give "
+                           "mavlink_signing.key_file (the fleet's) or this boat's "
+                           "signing_key_file")
+            continue
+        if file not in read:
+            try:
+                read[file] = load_signing_key(base_dir / file, kind)
+            except (OSError, ValueError) as exc:
+                read[file] = None
+                report.add(loc, f"cannot use {file!r} as a MAVLink signing key: "
+                           f"{getattr(exc, 'strerror', None) or exc}")
+        if read[file] is not None:
+            keys[v.sysid] = read[file]
+    return keys
 
 
 def _check_fleet_ids(config: SiteConfig, report: _Report) -> None:

@@ -220,6 +220,21 @@ class VehicleConfig(_Strict):
     speed_mps: float = Field(gt=0.0, le=30.0, description="cruise speed over water, m/s")
     camera_radius_m: float = Field(ge=0.0, le=1000.0, description="detection radius, metres")
     cells_per_step: int | None = Field(None, ge=1, le=10, description="grid cells moved per step")
+    signing_key_file: str | None = Field(
+        None, description="this boat's MAVLink 2 signing key file (relative to the site file), "
+        "instead of mavlink_signing.key_file")
+
+
+class MavlinkSigningConfig(_Strict):
+    """MAVLink 2 signing for the whole fleet: ``key_file`` is the fleet's key (64 hex
+    characters or 32 raw bytes; ``key_kind: passphrase`` for a MAVProxy passphrase file),
+    relative to the site file; a boat's ``signing_key_file`` overrides it. With ``require``
+    (default) the bridge drops frames from the fleet's system ids that are unsigned, wrongly
+    signed or replayed."""
+
+    key_file: str | None = None
+    key_kind: Literal["auto", "hex", "raw", "passphrase"] = "auto"
+    require: bool = True
 
 
 class MissionConfig(_Strict):
@@ -289,3 +304,4 @@ class SiteConfig(_Strict):
     mission: MissionConfig
     zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
     policy: PolicyConfig = Field(default_factory=PolicyConfig)
+    mavlink_signing: MavlinkSigningConfig | None = None
