@@ -163,13 +163,11 @@ class Mission:
         return plan
 
     async def _until_bridge_fails(self, flight: Any) -> Any:
-        """Run ``flight``; if a bridge background task dies first, stop it and raise that
-        failure: flying on with a dead watchdog or heartbeat would be flying blind."""
-        wait_failure = getattr(self.bridge, "wait_failure", None)
-        if wait_failure is None:
-            return await flight
+        """Run ``flight``; if a bridge background task dies first, stop it and raise the
+        bridge's BackgroundTaskFailed: flying on with a dead watchdog or heartbeat would be
+        flying blind."""
         flying = asyncio.ensure_future(flight)
-        failed = asyncio.ensure_future(wait_failure())
+        failed = asyncio.ensure_future(self.bridge.wait_failure())
         try:
             await asyncio.wait({flying, failed}, return_when=asyncio.FIRST_COMPLETED)
         finally:
@@ -180,9 +178,7 @@ class Mission:
             await asyncio.gather(flying, failed, return_exceptions=True)
         if flying.done() and not flying.cancelled():
             return flying.result()
-        failure = getattr(self.bridge, "failure", None) or (
-            failed.exception() if not failed.cancelled() else None)
-        raise BackgroundFailure(f"a bridge background task failed: {_describe(failure)}")
+        raise failed.exception()
 
     async def step(self) -> StepPlan:
         """One planning step, start to arrival, logged and saved."""
@@ -207,7 +203,7 @@ class Mission:
 
     def edge_counts(self) -> dict[str, Any]:
         """What the links refused or dropped so far: MAVLink (bridge) and Zenoh (bus)."""
-        return {"mavlink_rejected": dict(getattr(self.bridge, "rejected", {})),
+        return {"mavlink_rejected": dict(self.bridge.rejected),
                 "zenoh_rejected": dict(self.bus.rejected),
                 # frames replaced by a newer one of the same boat before a step fused them:
                 # normal (cameras send several frames a step), a flood shows as a jump
@@ -385,10 +381,6 @@ class Mission:
 def _battery(state: Any) -> float | None:
     pct = state.battery_remaining_pct
     return None if pct is None or pct < 0 else float(pct)
-
-
-class BackgroundFailure(RuntimeError):
-    """A background task the mission relies on (the bridge's heartbeat or watchdog) died."""
 
 
 def _describe(exc: BaseException | None) -> str:

@@ -20,10 +20,13 @@ from typing import Any
 import pytest
 import zenoh
 
+from bridge import BackgroundTaskFailed, distance_m
+from bridge.link import make_codec
 from planner.bus import BusConfig, open_session
 from planner.mission_log import read_log
 from planner.simulate import SimOptions, simulate
 from planner.site import load_site
+from tests.mavlink_fixtures import Attacker, heartbeat, position, sys_status
 
 POND = Path(__file__).parent / "fixtures_site" / "mission_pond.yaml"
 SPEEDUP = 100.0
@@ -216,3 +219,114 @@ async def test_without_logins_a_flood_on_one_key_does_not_push_out_the_other_boa
     for s in log.steps[4:]:
         assert {"scout-2", "cleaner-1", "cleaner-2"} <= set(s["detections"]), s["detections"]
     assert log.end["edge"]["zenoh_rejected"].get("rate limited", 0) >= 1
+
+
+# -- MAVLink ----------------------------------------------------------------------------------
+def planner_port(fleet, index: int) -> int:
+    """The planner's udpin port for boat ``index`` (where a stranger on the radio would send)."""
+    return int(fleet.site.vehicles[index].mavlink.rsplit(":", 1)[1])
+
+
+def spoof_barrage(fleet, attacker: Attacker, index: int) -> None:
+    """A disarmed, holding heartbeat and a position 500 m south, claiming boat ``index``."""
+    lat, lon = fleet.boats[index].position
+    for _ in range(30):
+        attacker.send(heartbeat(custom_mode=4), planner_port(fleet, index))  # disarmed HOLD
+        attacker.send(position(lat - 0.0045, lon), planner_port(fleet, index))
+
+
+def far_from(log, index: int, point: tuple[float, float], metres: float) -> bool:
+    return all(distance_m(*s["positions"][index], *point) > metres for s in log.steps)
+
+
+async def test_a_spoofer_without_the_key_changes_nothing(pond, tmp_path):
+    """Signed fleet (the sim's default): unsigned and wrongly signed heartbeats and positions
+    claiming every boat's system id change no boat's plan, mode or position."""
+    attackers: list[Attacker] = []
+    spoofed: dict[int, tuple[float, float]] = {}
+
+    def attack(_mission, fleet):
+        unsigned = Attacker(sysid=1)
+        forged = Attacker(sysid=2, key=bytes(32))  # a key, but not the fleet's
+        attackers.extend([unsigned, forged])
+        for index, attacker in ((0, unsigned), (1, forged)):
+            lat, lon = fleet.boats[index].position
+            spoofed[index] = (lat - 0.0045, lon)
+            spoof_barrage(fleet, attacker, index)
+
+    report, log, _mission, _fleet = await fly(pond, tmp_path, attack, steps=12)
+    for attacker in attackers:
+        attacker.close()
+    assert report.reason == "completed"
+    assert_fleet_planned_throughout(log, 12)
+    for index, point in spoofed.items():
+        assert far_from(log, index, point, 200.0)
+    rejected = log.end["edge"]["mavlink_rejected"]
+    assert rejected.get("unsigned", 0) >= 60 and rejected.get("bad signature", 0) >= 60
+
+
+async def test_without_signing_a_stranger_cannot_take_a_boats_route(pond, tmp_path):
+    """--insecure: no keys at all; the route sticks to the peer the boat was heard from."""
+    attackers: list[Attacker] = []
+    spoofed: dict[int, tuple[float, float]] = {}
+
+    def attack(_mission, fleet):
+        attacker = Attacker(sysid=3)
+        attackers.append(attacker)
+        lat, lon = fleet.boats[2].position
+        spoofed[2] = (lat - 0.0045, lon)
+        spoof_barrage(fleet, attacker, 2)
+
+    report, log, _mission, fleet = await fly(pond, tmp_path, attack, steps=12, secure=False)
+    for attacker in attackers:
+        attacker.close()
+    assert report.reason == "completed"
+    assert_fleet_planned_throughout(log, 12)
+    assert far_from(log, 2, spoofed[2], 200.0)
+    assert fleet.boats[2].armed  # the disarmed heartbeats went nowhere
+    assert log.end["edge"]["mavlink_rejected"].get("spoofed route", 0) >= 60
+
+
+async def test_impossible_values_even_from_a_keyed_sender_are_refused_and_counted(pond,
+                                                                                   tmp_path):
+    """An insider with the fleet key (or a broken autopilot) sends lat = 200 deg (int32 2e9),
+    which used to crash the planner when it built the fleet message."""
+    attackers: list[Attacker] = []
+
+    def attack(_mission, fleet):
+        insider = Attacker(sysid=1)
+        insider.codec = make_codec(1, 1, signing_key=fleet.signing_key, link_id=7)
+        attackers.append(insider)
+        lat, lon = fleet.boats[0].position
+        for _ in range(20):
+            insider.send(position(lat, lon, lat_int=2_000_000_000), planner_port(fleet, 0))
+            insider.send(sys_status(battery_pct=120), planner_port(fleet, 0))
+
+    report, log, _mission, _fleet = await fly(pond, tmp_path, attack, steps=10)
+    for attacker in attackers:
+        attacker.close()
+    assert report.reason == "completed"
+    assert_fleet_planned_throughout(log, 10)
+    assert all(-90 <= s["positions"][0][0] <= 90 for s in log.steps)
+    rejected = log.end["edge"]["mavlink_rejected"]
+    assert rejected.get("GLOBAL_POSITION_INT.lat out of range", 0) >= 20, rejected
+    assert any("battery" in reason for reason in rejected), rejected
+
+
+async def test_a_dead_bridge_task_ends_the_mission_as_an_error_with_the_boats_held(pond,
+                                                                                   tmp_path):
+    ref: dict[str, Any] = {}
+
+    async def dies():
+        raise RuntimeError("watchdog bug")
+
+    def attack(mission, fleet):
+        ref["fleet"] = fleet
+        mission.bridge._spawn(dies(), "link watchdog")  # as if the real one had a bug
+
+    with pytest.raises(BackgroundTaskFailed):
+        await fly(pond, tmp_path, attack, steps=30)
+    log = read_log(tmp_path / "mission.jsonl")
+    assert log.end["reason"].startswith("error: BackgroundTaskFailed: bridge task 'link watchdog'")
+    assert 3 < len(log.steps) < 30
+    assert all(boat.mode == "HOLD" for boat in ref["fleet"].boats)
