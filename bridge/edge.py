@@ -131,15 +131,22 @@ def expected(reason: str) -> str:
 
 
 class RejectLog:
-    """Counts dropped messages by reason and logs them without one line per packet."""
+    """Counts dropped messages by reason and logs them without one line per packet: the first
+    of a reason at once, then one line per reason per ``interval_s`` with the count since.
+    ``what`` names the messages in the log ("MAVLink message", "detection"); ``hint`` says
+    what a reason's field expects (the MAVLink rules' :func:`expected` by default)."""
 
     def __init__(self, interval_s: float = LOG_INTERVAL_S,
                  clock: Callable[[], float] = time.monotonic,
-                 logger: logging.Logger = log) -> None:
+                 logger: logging.Logger = log, *, what: str = "MAVLink message",
+                 hint: Callable[[str], str] | None = None) -> None:
         self.counts: Counter[str] = Counter()
         self.interval_s = interval_s
         self._clock = clock
         self._log = logger
+        self._what = what
+        self._hint = hint if hint is not None else (expected if what == "MAVLink message"
+                                                    else lambda _reason: "")
         self._last_line: dict[str, float] = {}
         self._pending: Counter[str] = Counter()
 
@@ -150,8 +157,8 @@ class RejectLog:
         last = self._last_line.get(reason)
         if last is None:
             self._last_line[reason] = now
-            hint = expected(reason)
-            self._log.warning("dropped a MAVLink message: %s%s%s", reason,
+            hint = self._hint(reason)
+            self._log.warning("dropped a %s: %s%s%s", self._what, reason,
                               f" (expected {hint})" if hint else "",
                               f"; {detail}" if detail else "")
             return
@@ -170,5 +177,5 @@ class RejectLog:
     def _line(self, reason: str, seconds: float) -> None:
         count = self._pending.pop(reason, 0)
         if count:
-            self._log.warning("dropped %d more MAVLink message%s in %.0f s: %s",
-                              count, "" if count == 1 else "s", seconds, reason)
+            self._log.warning("dropped %d more %s%s in %.0f s: %s", count, self._what,
+                              "" if count == 1 else "s", seconds, reason)

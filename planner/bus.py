@@ -40,6 +40,7 @@ from typing import Any, ClassVar, Generic, Literal, Self, TypeVar
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
 
+from bridge.edge import RejectLog
 from planner.bus_security import BusSecurity, apply_security
 from planner.detection_inbox import Clock, DetectionInbox, StepFrames
 from planner.messages import (
@@ -264,6 +265,7 @@ class ZenohBus:
         self.keys = BusKeys(config.key_prefix)
         self.inbox = inbox if inbox is not None else DetectionInbox()
         self._undecodable: Counter[str] = Counter()  # by MessageError.reason
+        self._reject_log = RejectLog(logger=log, what="detection")
         self._owns_session = owns_session
         self._closed = False
         self._post = _poster(asyncio.get_running_loop())
@@ -386,15 +388,13 @@ class ZenohBus:
         if isinstance(result, MessageError):
             reason, detail = result.reason, str(result)
             self._undecodable[reason] += 1
-            count = self._undecodable[reason]
         else:
             refused = self.inbox.offer(result)
             if refused is None:
                 return
-            reason, count = refused, self.inbox.rejected[refused]
+            reason = refused
             detail = f"run {result.run!r} seq {result.seq} stamp {result.stamp}"
-        if _worth_logging(count):
-            log.warning("rejected a detection on %s (%s #%d): %s", key, reason, count, detail)
+        self._reject_log.reject(reason, f"on {key}: {detail}")
 
     # -- closing ---------------------------------------------------------------------------------
     async def close(self) -> None:
@@ -402,6 +402,7 @@ class ZenohBus:
         if self._closed:
             return
         self._closed = True
+        self._reject_log.flush()
         await asyncio.to_thread(self._close_blocking)
 
     def _close_blocking(self) -> None:
@@ -472,6 +473,7 @@ class LatestMessage(Generic[_M]):
         self.accepted = 0
         self.ignored = 0  # valid but not newer than the one held
         self.rejected: Counter[str] = Counter()
+        self._reject_log = RejectLog(logger=log, what=f"{self.TOPIC} message")
         self._post = _poster(asyncio.get_running_loop())
         self._changed = asyncio.Event()
         self._subscriber: zenoh.Subscriber[None] | None = None
@@ -537,14 +539,12 @@ class LatestMessage(Generic[_M]):
         """On the loop: keep ``msg`` if it is newer than the one held."""
         if isinstance(msg, MessageError):
             self.rejected[msg.reason] += 1
-            if _worth_logging(self.rejected[msg.reason]):
-                log.warning("rejected a message on %s: %s", self.key, msg)
+            self._reject_log.reject(msg.reason, f"on {self.key}: {msg}")
             return
         if (ahead := future_field(msg, self.clock())) is not None:
             self.rejected["future stamp"] += 1
-            if _worth_logging(self.rejected["future stamp"]):
-                log.warning("rejected a message on %s: its %s %s is in the future (now %s)",
-                            self.key, ahead, getattr(msg, ahead), self.clock())
+            self._reject_log.reject("future stamp", f"on {self.key}: its {ahead} "
+                                    f"{getattr(msg, ahead)} is ahead of now ({self.clock()})")
             return
         if self.latest is not None and order_key(msg) <= order_key(self.latest):
             self.ignored += 1

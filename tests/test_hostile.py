@@ -104,12 +104,16 @@ async def test_a_compromised_boat_cannot_crash_blind_or_speak_for_others(pond, t
             own.put(b"x" * 10_000_000)  # far beyond a camera frame
             own.put(b"[" * 60_000)  # nested deeper than any message
             own.put(frame("scout-1", seq=-5))
-            own.put(frame("scout-1", seq=2**62, run="jump"))
-            own.put(frame("scout-1", seq=2**62 + 10**9, run="jump"))
-            own.put(frame("scout-1", seq=0, stamp=time.time() + 3600, run="future"))
             own.put(frame("scout-1", seq=1, detections=[point] * 1000))
+            own.put(frame("scout-1", seq=0, stamp=time.time() + 3600, run="future"))
+            # runs stamped a little ahead take over (a newer run wins), so that their seq jump
+            # and their flood meet the rules, not the honest detector's newer frames; the
+            # honest frames count as an older run only for those 1.5 s
+            ahead = time.time() + 1.0
+            own.put(frame("scout-1", seq=0, run="jump", stamp=ahead))
+            own.put(frame("scout-1", seq=2**62, run="jump", stamp=ahead))
             for i in range(2000):  # a flood of empty frames
-                own.put(frame("scout-1", seq=i, run="flood"))
+                own.put(frame("scout-1", seq=i, run="flood", stamp=ahead + 0.5))
             for _ in range(20):
                 other.put(frame("scout-2", seq=0, detections=[point] * 50))
                 fake_model.put(b'{"schema": "trashfleet.model/1", "version": 999999}')
