@@ -22,6 +22,7 @@ from .transport import Address, Peer, Transport, make_transport
 
 log = logging.getLogger(__name__)
 
+MAX_PARSERS = 64  # byte streams (peers) a link parses at once
 MessageCallback = Callable[[mavlink.MAVLink_message, "Link", Peer], None]
 RejectCallback = Callable[[str], None]
 
@@ -132,9 +133,15 @@ class Link:
         return data
 
     def _parser(self, peer: Peer) -> mavlink.MAVLink:
-        parser = self._parsers.get(peer)
+        """The parser of ``peer``'s byte stream; only the MAX_PARSERS most recent are kept
+        (a stranger may send from thousands of ports; a forgotten UDP sender loses nothing,
+        its datagrams hold whole frames)."""
+        parser = self._parsers.pop(peer, None)
         if parser is None:
-            parser = self._parsers[peer] = make_codec(0, 0)
+            parser = make_codec(0, 0)
+            if len(self._parsers) >= MAX_PARSERS:
+                del self._parsers[next(iter(self._parsers))]
+        self._parsers[peer] = parser  # (re)inserted last: dicts keep insertion order
         return parser
 
     def _on_data(self, data: bytes, peer: Peer) -> None:

@@ -25,6 +25,7 @@ import logging
 import queue
 import threading
 from abc import ABC, abstractmethod
+from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 
@@ -151,13 +152,19 @@ class _Datagrams(asyncio.DatagramProtocol):
         log.debug("udp %s: %s", self._owner.address, exc)
 
 
+MAX_UDP_PEERS = 32
+"""Senders a ``udpin`` link remembers (the most recently heard): anyone can send from any
+port, and each remembered sender gets our broadcasts, so the set must not grow without end."""
+
+
 class _UdpTransport(Transport):
-    """``udpin`` (peers learnt from what arrives) and ``udpout`` (one fixed peer)."""
+    """``udpin`` (peers learnt from what arrives, at most MAX_UDP_PEERS) and ``udpout`` (one
+    fixed peer)."""
 
     def __init__(self, address: Address, on_data: DataCallback) -> None:
         super().__init__(address, on_data)
         self._sock: asyncio.DatagramTransport | None = None
-        self._peers: dict[Peer, None] = {}  # insertion-ordered set
+        self._peers: OrderedDict[Peer, None] = OrderedDict()  # least recently heard first
         if address.kind == "udpout":
             self._peers[(address.host, address.port)] = None
 
@@ -180,7 +187,10 @@ class _UdpTransport(Transport):
 
     def _received(self, data: bytes, addr: Peer) -> None:
         if self.address.kind == "udpin":
-            self._peers.setdefault(addr, None)
+            self._peers[addr] = None
+            self._peers.move_to_end(addr)
+            if len(self._peers) > MAX_UDP_PEERS:
+                self._peers.popitem(last=False)
         self._on_data(data, addr)
 
     def send(self, data: bytes, peer: Peer | None = None) -> None:

@@ -196,6 +196,27 @@ async def test_garbage_from_a_stranger_is_dropped_and_the_boat_still_obeys(
     assert boat.guided_target == pytest.approx(target, abs=1e-7)
 
 
+async def test_a_stranger_on_thousands_of_ports_costs_bounded_memory(boats, bridge,
+                                                                    attacker) -> None:
+    """Every new source port is a new peer (and parser) of a udpin link: only the most
+    recently heard are kept, and the real boat is still driven."""
+    from bridge.link import MAX_PARSERS
+    from bridge.transport import MAX_UDP_PEERS
+
+    boat, vehicle, port = await pushed_boat(bridge, boats)
+    link = bridge.links[0]
+    strangers = [attacker(sysid=9) for _ in range(300)]
+    for stranger in strangers:
+        stranger.send(heartbeat(), port)
+    await until(lambda: bridge.vehicles.get(9) is not None, "the strangers heard")
+    await asyncio.sleep(0.2)  # let every datagram land
+    assert len(link.transport.peers) <= MAX_UDP_PEERS
+    assert len(link._parsers) <= MAX_PARSERS
+    target = offset(HOME, -30, 10)
+    await vehicle.goto(*target)
+    assert boat.guided_target == pytest.approx(target, abs=1e-7)
+
+
 # -- spoofed routes (no signing) ------------------------------------------------------------
 
 
