@@ -27,7 +27,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
-import ipaddress
 import itertools
 import json
 import logging
@@ -55,7 +54,7 @@ from planner.messages import (
     new_run_id,
     order_key,
 )
-from planner.site_schema import KeyPrefix, Name, ZenohEndpoint
+from planner.site_schema import KeyPrefix, Name, ZenohEndpoint, endpoint_is_local
 
 log = logging.getLogger(__name__)
 
@@ -66,20 +65,6 @@ _M = TypeVar("_M", ModelMsg, PlanMsg, FleetMsg)
 
 
 # -- configuration -------------------------------------------------------------------------------
-def _endpoint_is_local(endpoint: str) -> bool:
-    """True for loopback IP endpoints and for transports that never leave the host."""
-    proto, _, address = endpoint.partition("/")
-    if proto in ("unixsock-stream", "serial"):
-        return True
-    host = address.split("?", 1)[0].split("#", 1)[0].rsplit(":", 1)[0].strip("[]")
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False  # a host name could resolve anywhere
-
-
 class BusConfig(BaseModel):
     """How to join the Zenoh network, validated.
 
@@ -116,7 +101,7 @@ class BusConfig(BaseModel):
         if self.mode == "client" and self.listen:
             raise ValueError("mode 'client' does not listen: leave listen empty")
         if not self.allow_remote:
-            remote = [e for e in self.listen if not _endpoint_is_local(e)]
+            remote = [e for e in self.listen if not endpoint_is_local(e)]
             if remote:
                 raise ValueError(
                     f"listen endpoints {remote} are not loopback (expected e.g. "
@@ -132,7 +117,8 @@ class BusConfig(BaseModel):
         z = site.zenoh
         fields: dict[str, Any] = {
             "mode": z.mode, "listen": list(z.listen), "connect": list(z.endpoints),
-            "site": site.name, "prefix": site.key_prefix, "multicast_scouting": z.scouting}
+            "site": site.name, "prefix": site.key_prefix, "multicast_scouting": z.scouting,
+            "allow_remote": z.allow_remote}
         return cls(**{**fields, **overrides})
 
 

@@ -89,6 +89,7 @@ def configure_logging(folder: Path, level: str = "WARNING") -> Path:
 
 def operational_error(exc: BaseException) -> str | None:
     """One line for a failure the user can act on, or None for anything else (a bug)."""
+    import pydantic
     import zenoh
 
     from bridge import BridgeError
@@ -97,6 +98,10 @@ def operational_error(exc: BaseException) -> str | None:
     from .mission_log import MissionLogError
     from .mission_state import MissionStateError
 
+    if isinstance(exc, pydantic.ValidationError):  # e.g. a BusConfig the site led to
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err["loc"]) or exc.title
+        return f"{exc.title} {where}: {err['msg']}"
     if isinstance(exc, zenoh.ZError):
         return (f"Zenoh: {_first_line(exc)} (check the site's zenoh endpoints: a port in use, "
                 "an address that is not this machine's, or a missing certificate)")

@@ -19,6 +19,7 @@ is an error, not an ignored setting.
 
 from __future__ import annotations
 
+import ipaddress
 import re
 from typing import Annotated, Literal
 
@@ -109,6 +110,20 @@ def _check_zenoh_endpoint(value: str) -> str:
 
 
 ZenohEndpoint = Annotated[str, AfterValidator(_check_zenoh_endpoint)]
+
+
+def endpoint_is_local(endpoint: str) -> bool:
+    """True for loopback IP endpoints and for transports that never leave the host."""
+    proto, _, address = endpoint.partition("/")
+    if proto in ("unixsock-stream", "serial"):
+        return True
+    host = address.split("?", 1)[0].split("#", 1)[0].rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name could resolve anywhere
 
 
 def _check_key_prefix(value: str) -> str:
@@ -269,6 +284,8 @@ class ZenohConfig(_Strict):
     listen: list[ZenohEndpoint] = Field(default_factory=list)
     scouting: bool = False
     key_prefix: KeyPrefix | None = None
+    allow_remote: bool = Field(False, description="listen beyond 127.0.0.1 (and scout, if "
+                               "asked): only for a field router on the boats' network")
     credentials: str | None = Field(
         None, description="the credentials index (credentials.json from "
         "'python -m planner.bus_security'), relative to this file: the planner logs in as "
@@ -278,6 +295,11 @@ class ZenohConfig(_Strict):
     def _client_needs_endpoint(self) -> ZenohConfig:
         if self.mode == "client" and not self.endpoints:
             raise ValueError("mode 'client' needs at least one entry in endpoints (a router)")
+        remote = [e for e in self.listen if not endpoint_is_local(e)]
+        if remote and not self.allow_remote:
+            raise ValueError(f"listen endpoints {remote} are not on this machine's loopback: "
+                             "set allow_remote: true to listen on a real network (a field "
+                             "router), with credentials and tls/ endpoints")
         if self.credentials is not None and self.mode != "router":
             raise ValueError("credentials need mode 'router': the planner's session is the "
                              "router that checks logins and enforces the access rules")

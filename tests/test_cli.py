@@ -220,3 +220,20 @@ def test_replay_renders_the_valid_part_of_a_cut_log_and_says_what_it_skipped(tmp
     assert "pond: 3 steps, no end record" in captured.out
     assert "skipped 1 unreadable line (5: cut short" in captured.err
     assert (tmp_path / "m.png").stat().st_size > 1000
+
+
+def test_sim_on_an_endpoint_off_loopback_is_a_site_error_or_one_line(tmp_path, capsys):
+    import socket
+
+    site = _pond_on_ports(tmp_path, 7457, _free_port(socket.SOCK_DGRAM))
+    text = site.read_text().replace("tcp/127.0.0.1:7457", "tcp/10.9.9.9:7457")
+    site.write_text(text)
+    assert cli.main(["sim", "--site", str(site), "--site-ports", "--steps", "2",
+                     "--no-progress", "--out", str(tmp_path / "a")]) == 2
+    assert "set allow_remote: true" in capsys.readouterr().err
+    # allowed, but not an address of this machine: zenoh cannot listen there
+    site.write_text(text.replace("listen:", "allow_remote: true\n  listen:"))
+    assert cli.main(["sim", "--site", str(site), "--site-ports", "--steps", "2",
+                     "--no-progress", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("trashfleet sim: error: Zenoh:"), err
