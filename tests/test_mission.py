@@ -282,3 +282,50 @@ async def test_a_policy_that_fails_ends_the_mission_as_an_error_with_the_boats_h
     assert log.end["reason"] == "error: RuntimeError: the network file is corrupt"
     assert log.end["steps"] == len(log.steps) == 3
     assert all(boat.mode == "HOLD" for boat in fleet_ref["fleet"].boats)  # not RTL
+
+
+async def test_run_resume_rejoins_the_boats_where_they_are_and_continues_the_log(pond, tmp_path):
+    """A planner stopped mid-mission (here cancelled) is started again with resume: the same
+    boats, still armed where they stopped, are taken back without re-arming, and the log and
+    the model go on from the last saved step."""
+    from planner.field_run import run_mission
+    from planner.mission_state import MissionState
+    from planner.simulate import on_free_ports
+    from sim.sitl_boat import SitlBoat
+
+    site, endpoints = on_free_ports(pond)
+    site = dataclasses.replace(site, config=site.config.model_copy(update={
+        "zenoh": site.config.zenoh.model_copy(update={"listen": endpoints, "endpoints": []})}))
+    boats = []
+    for v, (r, c) in zip(site.vehicles, site.deploy_cells, strict=False):
+        home = tuple(float(x) for x in site.geo.cell_to_latlon(r, c))
+        boat = SitlBoat(v.sysid, home, gcs_port=int(v.mavlink.rsplit(":", 1)[1]), speedup=SPEEDUP,
+                        gps_fix_delay_s=5.0)
+        await boat.start()
+        boats.append(boat)
+    out = tmp_path / "run"
+    try:
+        async with asyncio.timeout(90):
+            first = asyncio.create_task(run_mission(site, out, steps=12, speedup=SPEEDUP))
+            while not (out / "state.npz").exists() or MissionState.load(out).steps_done < 4:
+                await asyncio.sleep(0.02)
+            first.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await first
+            saved = MissionState.load(out)
+            assert all(b.armed for b in boats)
+            arm_commands = []
+            for boat in boats:  # count ARM_DISARM commands from here on
+                real = boat._arm_disarm
+                boat._arm_disarm = lambda a, f, real=real: (arm_commands.append(a), real(a, f))[1]
+            result = await run_mission(site, out, steps=12, speedup=SPEEDUP, resume=True)
+    finally:
+        for boat in boats:
+            await boat.stop()
+    assert result.reason == "completed" and result.steps == 12
+    log = read_log(out / "mission.jsonl")
+    assert [s["step"] for s in log.steps] == list(range(12))
+    assert log.resumes[0]["from_step"] == saved.steps_done
+    assert log.resumes[0]["model_digest"] == log.steps[saved.steps_done - 1]["model_digest"]
+    assert [e["reason"] for e in log.stops] == ["cancelled"]
+    assert arm_commands == []  # taken back as they were: armed, never armed again

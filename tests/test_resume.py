@@ -103,6 +103,8 @@ def test_sigterm_holds_writes_the_end_record_and_the_mission_can_go_on(tmp_path)
     assert log.end["reason"] == "cancelled (SIGTERM)"
     assert log.end["steps"] == len(log.steps) >= 4
     assert "edge" in log.end and "zenoh_rejected" in log.end["edge"]
+    events = (out / "planner.log").read_text()  # the run folder's log gets INFO and up
+    assert "system 1 found" in events and "system 4 found" in events
 
     done = resume(out)
     assert done.returncode == 0, done.stderr
