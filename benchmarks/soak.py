@@ -84,11 +84,19 @@ class Chaos:
         self.sessions: list[Any] = []
 
     def start(self, mission: Any, fleet: Any) -> None:
-        self.tasks.append(asyncio.get_running_loop().create_task(self._drop_links(fleet)))
+        """Mission hook: the attackers start now; the link drops once the mission flies (a
+        boat that drops out while being armed fails the start, as it should)."""
+        self._fleet = fleet
+        mission.on_step = self._first_step
         self._thread(self._hostile_publisher, fleet)
         self._thread(self._stranger, fleet)
         ports = [int(v.mavlink.rsplit(":", 1)[1]) for v in fleet.site.vehicles]
         self._thread(self._spoofer, ports, [v.sysid for v in fleet.site.vehicles])
+
+    def _first_step(self, _plan: Any) -> None:
+        if not self.tasks:
+            self.tasks.append(asyncio.get_running_loop().create_task(
+                self._drop_links(self._fleet)))
 
     def _thread(self, target: Any, *args: Any) -> None:
         thread = threading.Thread(target=self._guarded, args=(target, *args), daemon=True)

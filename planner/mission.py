@@ -46,6 +46,7 @@ StateExtras = Callable[[], dict[str, Any]]
 # Modes the planner takes a boat back from (GUIDED again after a link loss); never RTL,
 # MANUAL or AUTO, which mean a failsafe or a person has the boat.
 REJOIN_MODES = ("GUIDED", "HOLD", "LOITER")
+MIN_READY_WALL_S = 10.0  # wall seconds a boat gets to become ready and arm, whatever the speed-up
 
 
 @dataclass
@@ -114,7 +115,8 @@ class Mission:
         """Geofence, ready to arm, arm, GUIDED, on every boat at once. A boat that is armed
         already (a resumed mission) is not armed again."""
         fence = self.site.fence
-        ready_s = self.options.ready_timeout_s / self.options.speedup
+        # a sped-up autopilot boots faster, but its acks still cross a real (busy) link
+        ready_s = max(self.options.ready_timeout_s / self.options.speedup, MIN_READY_WALL_S)
 
         async def one(boat: Vehicle) -> None:
             await boat.upload_fence(fence.inclusion_rings[0], exclusions=fence.exclusion_rings)
