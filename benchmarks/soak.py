@@ -84,19 +84,22 @@ class Chaos:
         self.sessions: list[Any] = []
 
     def start(self, mission: Any, fleet: Any) -> None:
-        """Mission hook: the attackers start now; the link drops once the mission flies (a
-        boat that drops out while being armed fails the start, as it should)."""
+        """Mission hook: everything starts once the mission flies (after its first step). A
+        boat that drops out while being prepared fails the start, as it should; and with the
+        20 boats in this one process, the attack load alone slows the boats' replies past
+        the fence upload's patience (seen: 'upload: the vehicle stopped answering')."""
         self._fleet = fleet
         mission.on_step = self._first_step
+
+    def _first_step(self, _plan: Any) -> None:
+        if self.tasks:
+            return
+        fleet = self._fleet
+        self.tasks.append(asyncio.get_running_loop().create_task(self._drop_links(fleet)))
         self._thread(self._hostile_publisher, fleet)
         self._thread(self._stranger, fleet)
         ports = [int(v.mavlink.rsplit(":", 1)[1]) for v in fleet.site.vehicles]
         self._thread(self._spoofer, ports, [v.sysid for v in fleet.site.vehicles])
-
-    def _first_step(self, _plan: Any) -> None:
-        if not self.tasks:
-            self.tasks.append(asyncio.get_running_loop().create_task(
-                self._drop_links(self._fleet)))
 
     def _thread(self, target: Any, *args: Any) -> None:
         thread = threading.Thread(target=self._guarded, args=(target, *args), daemon=True)
