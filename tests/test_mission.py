@@ -27,6 +27,30 @@ POND = Path(__file__).parent / "fixtures_site" / "mission_pond.yaml"
 SPEEDUP = 100.0
 
 
+def listening_on_free_ports(site):
+    """The site with free MAVLink ports and the planner listening on a free Zenoh port."""
+    from planner.simulate import on_free_ports
+
+    site, endpoints = on_free_ports(site)
+    return dataclasses.replace(site, config=site.config.model_copy(update={
+        "zenoh": site.config.zenoh.model_copy(update={"listen": endpoints, "endpoints": []})}))
+
+
+async def start_site_boats(site):
+    """SITL-like boats at the site's deployment cells, pushing to the site's udpin ports
+    (what `trashfleet run` finds there in the field)."""
+    from sim.sitl_boat import SitlBoat
+
+    boats = []
+    for v, (r, c) in zip(site.vehicles, site.deploy_cells, strict=False):
+        home = tuple(float(x) for x in site.geo.cell_to_latlon(r, c))
+        boat = SitlBoat(v.sysid, home, gcs_port=int(v.mavlink.rsplit(":", 1)[1]),
+                        speedup=SPEEDUP, gps_fix_delay_s=5.0)
+        await boat.start()
+        boats.append(boat)
+    return boats
+
+
 @pytest.fixture
 def pond():
     return load_site(POND)
@@ -161,19 +185,9 @@ async def test_cancelling_a_mission_holds_the_boats_and_keeps_the_log(pond, tmp_
 async def test_run_flies_the_site_boats_with_no_simulation(pond, tmp_path):
     """`trashfleet run` drives whatever answers at the site's addresses (here SITL boats)."""
     from planner.field_run import run_mission
-    from planner.simulate import on_free_ports
-    from sim.sitl_boat import SitlBoat
 
-    site, endpoints = on_free_ports(pond)
-    site = dataclasses.replace(site, config=site.config.model_copy(update={
-        "zenoh": site.config.zenoh.model_copy(update={"listen": endpoints, "endpoints": []})}))
-    boats = []
-    for v, (r, c) in zip(site.vehicles, site.deploy_cells, strict=False):
-        home = tuple(float(x) for x in site.geo.cell_to_latlon(r, c))
-        boat = SitlBoat(v.sysid, home, gcs_port=int(v.mavlink.rsplit(":", 1)[1]), speedup=SPEEDUP,
-                        gps_fix_delay_s=5.0)
-        await boat.start()
-        boats.append(boat)
+    site = listening_on_free_ports(pond)
+    boats = await start_site_boats(site)
     try:
         async with asyncio.timeout(60):
             result = await run_mission(site, tmp_path, steps=3, speedup=SPEEDUP)
@@ -208,7 +222,6 @@ async def test_run_with_site_credentials_serves_only_logged_in_viewers(pond, tmp
     from planner.field_run import run_mission
     from planner.simulate import on_free_ports
     from planner.site import load_site
-    from sim.sitl_boat import SitlBoat
 
     creds = generate_credentials(tmp_path / "keys", pond.key_prefix, pond.vehicle_ids)
     port = on_free_ports(pond)[1][0].rsplit(":", 1)[1]
@@ -217,13 +230,7 @@ async def test_run_with_site_credentials_serves_only_logged_in_viewers(pond, tmp
         f'mode: router\n  listen: ["tcp/127.0.0.1:{port}"]\n  credentials: keys/credentials.json')
     (tmp_path / "site.yaml").write_text(text)
     site, _ = on_free_ports(load_site(tmp_path / "site.yaml"))
-    boats = []
-    for v, (r, c) in zip(site.vehicles, site.deploy_cells, strict=False):
-        home = tuple(float(x) for x in site.geo.cell_to_latlon(r, c))
-        boat = SitlBoat(v.sysid, home, gcs_port=int(v.mavlink.rsplit(":", 1)[1]), speedup=SPEEDUP,
-                        gps_fix_delay_s=5.0)
-        await boat.start()
-        boats.append(boat)
+    boats = await start_site_boats(site)
     endpoint = [f"tcp/127.0.0.1:{port}"]
 
     def client(security):
@@ -290,19 +297,9 @@ async def test_run_resume_rejoins_the_boats_where_they_are_and_continues_the_log
     the model go on from the last saved step."""
     from planner.field_run import run_mission
     from planner.mission_state import MissionState
-    from planner.simulate import on_free_ports
-    from sim.sitl_boat import SitlBoat
 
-    site, endpoints = on_free_ports(pond)
-    site = dataclasses.replace(site, config=site.config.model_copy(update={
-        "zenoh": site.config.zenoh.model_copy(update={"listen": endpoints, "endpoints": []})}))
-    boats = []
-    for v, (r, c) in zip(site.vehicles, site.deploy_cells, strict=False):
-        home = tuple(float(x) for x in site.geo.cell_to_latlon(r, c))
-        boat = SitlBoat(v.sysid, home, gcs_port=int(v.mavlink.rsplit(":", 1)[1]), speedup=SPEEDUP,
-                        gps_fix_delay_s=5.0)
-        await boat.start()
-        boats.append(boat)
+    site = listening_on_free_ports(pond)
+    boats = await start_site_boats(site)
     out = tmp_path / "run"
     try:
         async with asyncio.timeout(90):
