@@ -30,6 +30,7 @@ import functools
 import itertools
 import json
 import logging
+import threading
 import time
 from collections import Counter
 from collections.abc import AsyncIterator, Callable, Generator, Iterable, Mapping
@@ -206,6 +207,10 @@ def _poster(loop: asyncio.AbstractEventLoop) -> Callable[..., None]:
     return post
 
 
+MAX_PENDING_DETECTIONS = 4096
+"""Detection deliveries waiting for the loop at most: beyond, samples are dropped unread."""
+
+
 def _worth_logging(count: int) -> bool:
     """The first ten of a kind, then every hundredth: a flood must not flood the log."""
     return count <= 10 or count % 100 == 0
@@ -252,6 +257,9 @@ class ZenohBus:
         self.inbox = inbox if inbox is not None else DetectionInbox()
         self._undecodable: Counter[str] = Counter()  # by MessageError.reason
         self._reject_log = RejectLog(logger=log, what="detection")
+        self._pending_lock = threading.Lock()  # zenoh threads and the loop both count
+        self._pending = 0  # deliveries posted to the loop and not run yet
+        self._overload = 0  # samples dropped on zenoh's thread since the last delivery
         self._owns_session = owns_session
         self._closed = False
         self._post = _poster(asyncio.get_running_loop())
@@ -350,9 +358,16 @@ class ZenohBus:
         return sum(self.rejected.values())
 
     def _on_detection(self, sample: zenoh.Sample) -> None:
-        """Subscriber callback (zenoh thread): decode here, deliver on the loop."""
+        """Subscriber callback (zenoh thread): decode here, deliver on the loop. While the
+        loop has MAX_PENDING_DETECTIONS deliveries still to run (a flood faster than it can
+        keep up with), a sample is dropped here, unparsed, and counted as ``overload``."""
         if sample.kind != zenoh.SampleKind.PUT:
             return
+        with self._pending_lock:
+            if self._pending >= MAX_PENDING_DETECTIONS:
+                self._overload += 1
+                return
+            self._pending += 1
         key = str(sample.key_expr)
         result = _decode_safely(functools.partial(self._decode_detection, key, sample.payload),
                                 DETECTIONS_SCHEMA)
@@ -369,6 +384,12 @@ class ZenohBus:
 
     def _deliver(self, key: str, result: DetectionMsg | MessageError) -> None:
         """On the loop: count what did not decode, offer the rest to the inbox."""
+        with self._pending_lock:
+            self._pending -= 1
+            overload, self._overload = self._overload, 0
+        if overload:
+            self._undecodable["overload"] += overload
+            self._reject_log.reject("overload", f"{overload} samples dropped unread")
         if self._closed:
             return
         if isinstance(result, MessageError):

@@ -453,6 +453,32 @@ async def test_a_flood_on_one_key_does_not_push_out_another_boats_frame(
     assert bus.rejected["rate limited"] > 0
 
 
+async def test_a_flood_faster_than_the_loop_is_dropped_unread_and_counted(
+        planner: tuple[ZenohBus, str]) -> None:
+    """While the loop is busy (here: blocked), deliveries pile up; beyond the cap, samples are
+    dropped on zenoh's thread, so a flood cannot grow the loop's queue without end."""
+    from planner.bus import MAX_PENDING_DETECTIONS
+
+    bus, endpoint = planner
+    sent = MAX_PENDING_DETECTIONS + 3000
+    async with asyncio.timeout(LIMIT_S * 3):
+        with plain_session("peer", [], [endpoint]) as flooder:
+            noisy = raw_publisher(flooder, "scout-1")
+            await eventually(lambda: noisy.matching_status.matching, "the planner's subscriber")
+            payload = frame("scout-1", "flood", 0, points=0)
+
+            def flood_while_the_loop_is_blocked() -> None:
+                for _ in range(sent):
+                    noisy.put(payload)
+                time.sleep(1.0)  # let zenoh hand every sample to the subscriber
+
+            flood_while_the_loop_is_blocked()  # blocks the loop: nothing is delivered meanwhile
+            await eventually(lambda: bus._pending == 0, "the backlog drained")
+    assert bus.rejected["overload"] > 0
+    assert handled(bus) <= sent
+    assert handled(bus) - bus.rejected["overload"] <= MAX_PENDING_DETECTIONS
+
+
 async def test_a_model_from_the_far_future_does_not_replace_the_readers_model() -> None:
     endpoint = free_endpoint()
     honest = Run("planner", started=time.time() - 60.0)
