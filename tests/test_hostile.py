@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -19,6 +20,7 @@ from typing import Any
 
 import pytest
 import zenoh
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import BackgroundTaskFailed, distance_m
 from bridge.link import make_codec
@@ -136,8 +138,9 @@ async def test_a_compromised_boat_cannot_crash_blind_or_speak_for_others(pond, t
     assert max(s["detections"].get("scout-2", 0) for s in log.steps) < 50
 
 
-async def test_a_viewer_sees_only_the_planners_model(pond, tmp_path):
-    """A fake model from a boat's login and a fake queryable never reach a viewer."""
+async def test_a_viewer_sees_only_the_planners_model_plan_and_fleet(pond, tmp_path):
+    """A fake model, plan and fleet from a boat's login and a fake queryable never reach a
+    viewer."""
     views: dict[str, Any] = {}
 
     def attack(_mission, fleet):
@@ -145,15 +148,19 @@ async def test_a_viewer_sees_only_the_planners_model(pond, tmp_path):
         boat = keep(fleet, fleet.open_client("boat", "cleaner-1"))
         boat.declare_queryable(f"{prefix}/model", lambda q: q.reply(f"{prefix}/model", b"{}"))
         fake = boat.declare_publisher(f"{prefix}/model")
+        fakes = [boat.declare_publisher(f"{prefix}/{topic}") for topic in ("plan", "fleet")]
         viewer = keep(fleet, fleet.open_client("viewer"))
         views["replies"] = [r.ok.payload.to_bytes() for r in viewer.get(
             f"{prefix}/model", timeout=3.0, consolidation=zenoh.ConsolidationMode.NONE)
             if r.ok is not None]
         views["seen"] = []
-        viewer.declare_subscriber(f"{prefix}/model",
-                                  lambda s: views["seen"].append(s.payload.to_bytes()))
+        for topic in ("model", "plan", "fleet"):
+            viewer.declare_subscriber(f"{prefix}/{topic}",
+                                      lambda s: views["seen"].append(s.payload.to_bytes()))
         for _ in range(10):
             fake.put(b'{"schema": "trashfleet.model/1", "run_started": 9e9}')
+            for publisher in fakes:
+                publisher.put(b'{"run": "fake", "run_started": 9e9}')
 
     report, _log, mission, _fleet = await fly(pond, tmp_path, attack, steps=12)
     assert report.reason == "completed"
@@ -294,7 +301,8 @@ async def test_without_signing_a_stranger_cannot_take_a_boats_route(pond, tmp_pa
 async def test_impossible_values_even_from_a_keyed_sender_are_refused_and_counted(pond,
                                                                                    tmp_path):
     """An insider with the fleet key (or a broken autopilot) sends lat = 200 deg (int32 2e9),
-    which used to crash the planner when it built the fleet message."""
+    which used to crash the planner when it built the fleet message, a 120% battery and NaN
+    in the float fields (GLOBAL_POSITION_INT has none: its positions are integers)."""
     attackers: list[Attacker] = []
 
     def attack(_mission, fleet):
@@ -305,6 +313,8 @@ async def test_impossible_values_even_from_a_keyed_sender_are_refused_and_counte
         for _ in range(20):
             insider.send(position(lat, lon, lat_int=2_000_000_000), planner_port(fleet, 0))
             insider.send(sys_status(battery_pct=120), planner_port(fleet, 0))
+            insider.send(mavlink.MAVLink_vfr_hud_message(0, math.nan, 0, 0, 0, 0),
+                         planner_port(fleet, 0))
 
     report, log, _mission, _fleet = await fly(pond, tmp_path, attack, steps=10)
     for attacker in attackers:
@@ -315,6 +325,7 @@ async def test_impossible_values_even_from_a_keyed_sender_are_refused_and_counte
     rejected = log.end["edge"]["mavlink_rejected"]
     assert rejected.get("GLOBAL_POSITION_INT.lat out of range", 0) >= 20, rejected
     assert any("battery" in reason for reason in rejected), rejected
+    assert rejected.get("VFR_HUD.groundspeed not finite", 0) >= 20, rejected
 
 
 async def test_a_dead_bridge_task_ends_the_mission_as_an_error_with_the_boats_held(pond,
