@@ -416,8 +416,9 @@ class Vehicle:
                             f"{self._state.mode}") from None
 
     async def hold(self) -> None:
-        """Stop and hold position (HOLD mode)."""
-        await self.set_mode("HOLD")
+        """Hold position: LOITER on ArduPilot (a Rover's HOLD only stops the motors, and a boat
+        then drifts: 26 m in 2 minutes in SITL), HOLD (AUTO.LOITER) on PX4."""
+        await self.set_mode("HOLD" if self.is_px4 else "LOITER")
 
     async def return_to_launch(self) -> None:
         """Go home (RTL mode)."""

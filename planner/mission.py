@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from bridge import Bridge, BridgeError, Vehicle, distance_m
+from bridge import Bridge, BridgeError, CommandRefused, ModeError, Vehicle, distance_m
 
 from .bus import ZenohBus
 from .core import Detection, PlannerCore, StepPlan
@@ -91,6 +91,8 @@ class Mission:
         self.grid_info = GridInfo.from_site_grid(site.geo)
         self.vehicles: dict[int, Vehicle] = {}
         self.rejected: Counter = Counter()
+        self._armed_by_us: set[int] = set()  # sysids this mission armed
+        self._flying: set[int] = set()  # sysids that reached GUIDED under this mission
         self.resumed_from = resume
         self.runs = [*(resume.runs if resume else []), {"id": self.run_id.id,
                                                         "started": self.run_id.started}]
@@ -112,18 +114,27 @@ class Mission:
         self.vehicles = {v.index: boat for v, boat in zip(self.site.vehicles, found, strict=True)}
 
     async def prepare(self) -> None:
-        """Geofence, ready to arm, arm, GUIDED, on every boat at once. A boat that is armed
-        already (a resumed mission) is not armed again."""
+        """Geofence, GUIDED, ready to arm, arm, GUIDED confirmed, on every boat at once.
+
+        The mode comes first: ArduPilot takes any mode while disarmed, but an armed boat enters
+        GUIDED only once its position estimate uses GPS, ~20 s after its pre-arm checks pass;
+        arming first left boats armed in MANUAL. Every step is retried while the autopilot
+        refuses, up to the ready timeout. A boat that is armed already (a resumed mission) is
+        not armed again."""
         fence = self.site.fence
         # a sped-up autopilot boots faster, but its acks still cross a real (busy) link
         ready_s = max(self.options.ready_timeout_s / self.options.speedup, MIN_READY_WALL_S)
 
         async def one(boat: Vehicle) -> None:
+            deadline = asyncio.get_running_loop().time() + ready_s
             await boat.upload_fence(fence.inclusion_rings[0], exclusions=fence.exclusion_rings)
             if not boat.state.armed:
-                await boat.wait_ready_to_arm(timeout=ready_s)
-                await boat.arm(timeout=ready_s)
-            await boat.set_mode("GUIDED")
+                await _until_accepted(lambda: boat.set_mode("GUIDED"), deadline)
+                await boat.wait_ready_to_arm(timeout=_left(deadline))
+                self._armed_by_us.add(boat.sysid)
+                await boat.arm(timeout=_left(deadline))
+            await _until_accepted(lambda: boat.set_mode("GUIDED"), deadline)
+            self._flying.add(boat.sysid)
 
         await asyncio.gather(*(one(b) for b in self.vehicles.values()))
 
@@ -312,8 +323,12 @@ class Mission:
                 await asyncio.wait_for(boat.return_to_launch() if home else boat.hold(), 5.0)
 
         boats = [b for b in self.vehicles.values() if self._plannable(b)]
-        if boats:
-            await asyncio.shield(asyncio.gather(*(one(b) for b in boats)))
+        # armed by us but never flown (the start failed half-way): not a person's boat
+        stranded = [b for b in self.vehicles.values() if b.sysid in self._armed_by_us
+                    and b.sysid not in self._flying and b.state.armed and b not in boats]
+        jobs = [*(one(b) for b in boats), *(_hold_or_disarm(b) for b in stranded)]
+        if jobs:
+            await asyncio.shield(asyncio.gather(*jobs))
 
     # -- messages and log --------------------------------------------------------------------------
     def _model_msg(self, plan: StepPlan, version: int) -> ModelMsg:
@@ -383,6 +398,35 @@ class Mission:
 def _battery(state: Any) -> float | None:
     pct = state.battery_remaining_pct
     return None if pct is None or pct < 0 else float(pct)
+
+
+async def _until_accepted(change: Callable[[], Any], deadline: float,
+                          retry_s: float = 0.5) -> None:
+    """Await ``change()`` until the autopilot accepts it; a refusal (pre-arm, EKF not using
+    GPS yet) is retried until ``deadline`` (loop time), then raised."""
+    loop = asyncio.get_running_loop()
+    while True:
+        try:
+            return await change()
+        except (CommandRefused, ModeError):
+            if loop.time() + retry_s >= deadline:
+                raise
+        await asyncio.sleep(retry_s)
+
+
+def _left(deadline: float, floor_s: float = 1.0) -> float:
+    """Seconds to ``deadline`` (loop time), at least ``floor_s``."""
+    return max(floor_s, deadline - asyncio.get_running_loop().time())
+
+
+async def _hold_or_disarm(boat: Vehicle) -> None:
+    """A boat armed by us that never got to fly: hold it, or disarm it where it cannot hold
+    (no position estimate yet); never leave it armed in MANUAL. Never raises."""
+    with contextlib.suppress(BridgeError, asyncio.TimeoutError):
+        await asyncio.wait_for(boat.hold(), 5.0)
+        return
+    with contextlib.suppress(BridgeError, asyncio.TimeoutError):
+        await asyncio.wait_for(boat.disarm(), 5.0)
 
 
 def _describe(exc: BaseException | None) -> str:

@@ -6,9 +6,11 @@ station's ``udpin`` port like SITL's ``--out``). What a ground station can see i
 
 - HEARTBEAT as MAV_TYPE_SURFACE_BOAT / MAV_AUTOPILOT_ARDUPILOTMEGA, Rover custom modes
   (MANUAL 0, HOLD 4, LOITER 5, AUTO 10, RTL 11, GUIDED 15), SAFETY_ARMED in base_mode;
-- a boot phase: no GPS fix for ``gps_fix_delay_s``; until then arming is refused
-  (COMMAND_ACK FAILED + STATUSTEXT "PreArm: ...") and so are modes that need a position;
-  SYS_STATUS carries the pre-arm health bit as ArduPilot does;
+- a boot phase as ArduPilot 4.7's: no GPS fix for ``gps_fix_delay_s``, until then arming is
+  refused (COMMAND_ACK FAILED + STATUSTEXT "PreArm: ..."); the position estimate uses GPS
+  ``ekf_gps_delay_s`` later, and until then an armed boat refuses modes that need a position
+  ("Flight mode change failed") and arming in one is refused ("PreArm: Mode requires
+  position"); a disarmed boat takes any mode; SYS_STATUS carries the pre-arm health bit;
 - COMMAND_ACK for every COMMAND_LONG / COMMAND_INT (UNSUPPORTED for unknown commands);
 - MAV_CMD_SET_MESSAGE_INTERVAL / REQUEST_MESSAGE honoured for the messages it can make;
 - GUIDED SET_POSITION_TARGET_GLOBAL_INT followed by :class:`~sim.boat_model.BoatModel`
@@ -193,6 +195,7 @@ class SitlBoat:
         gcs_port: int | None = None,
         speedup: float = 1.0,
         gps_fix_delay_s: float = 30.0,
+        ekf_gps_delay_s: float = 0.0,
         params: BoatParams | None = None,
         heading_deg: float = 0.0,
         tick_hz: float = 50.0,
@@ -213,6 +216,10 @@ class SitlBoat:
         self.mode = "HOLD"
         self.armed = False
         self.gps_fix = gps_fix_delay_s <= 0
+        # ArduPilot passes its pre-arm checks at the fix, but its position estimate uses GPS
+        # (what an armed boat needs for GUIDED, LOITER...) only later: ~19 s in SITL 4.7
+        self.ekf_gps_delay_s = ekf_gps_delay_s
+        self.position_ok = self.gps_fix and ekf_gps_delay_s <= 0
         self.fence_enabled = False
         self.items: dict[int, list] = {t: [] for t in _MISSION_TYPES}
         self.mission_index = 0
@@ -431,6 +438,9 @@ class SitlBoat:
     def _step(self, dt: float, sim_now: float) -> None:
         if not self.gps_fix and sim_now >= self.gps_fix_delay_s:
             self.gps_fix = True
+            self._send_text(mavlink.MAV_SEVERITY_INFO, "GPS 1: detected u-blox")
+        if not self.position_ok and sim_now >= self.gps_fix_delay_s + self.ekf_gps_delay_s:
+            self.position_ok = True
             self._send_text(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
         self._navigate()
         reached = self.model.step(dt, powered=self.armed)
@@ -687,6 +697,9 @@ class SitlBoat:
         if self.battery_wh <= 0 and not forced:
             self._send_text(mavlink.MAV_SEVERITY_CRITICAL, "PreArm: Battery 1 below minimum")
             return mavlink.MAV_RESULT_FAILED
+        if self.mode in _NEEDS_POSITION and not self.position_ok and not forced:
+            self._send_text(mavlink.MAV_SEVERITY_CRITICAL, "PreArm: Mode requires position")
+            return mavlink.MAV_RESULT_FAILED
         self.armed = True
         return mavlink.MAV_RESULT_ACCEPTED
 
@@ -694,9 +707,9 @@ class SitlBoat:
         name = MODE_NAMES.get(number)
         if name is None:
             return mavlink.MAV_RESULT_FAILED
-        if name in _NEEDS_POSITION and not self.gps_fix:
-            self._send_text(mavlink.MAV_SEVERITY_WARNING,
-                            f"Mode change to {name} failed: requires position")
+        # as ArduPilot: a disarmed boat takes any mode; an armed one needs a position estimate
+        if name in _NEEDS_POSITION and self.armed and not self.position_ok:
+            self._send_text(mavlink.MAV_SEVERITY_WARNING, "Flight mode change failed")
             return mavlink.MAV_RESULT_FAILED
         self._enter_mode(name)
         return mavlink.MAV_RESULT_ACCEPTED

@@ -173,7 +173,7 @@ async def test_hold_stops_and_rtl_returns_home(boats, bridge) -> None:
     await vehicle.goto(*offset(HOME, 200, 0))
     await vehicle.wait_for(lambda s: s.ground_speed_m_s > 2.0, 3, "under way")
     await vehicle.hold()
-    assert vehicle.state.mode == "HOLD"
+    assert vehicle.state.mode == "LOITER"  # a Rover holds position in LOITER, not HOLD
     stopped = await vehicle.wait_for(lambda s: s.ground_speed_m_s < 0.01, 3, "stopped")
     await asyncio.sleep(0.3)
     assert distance_m(stopped.lat, stopped.lon, *boat.position) < 0.2  # holding, not drifting
@@ -207,10 +207,13 @@ async def test_refusals_raise_clear_errors(boats, bridge) -> None:
     boat = await boats(1)
     await bridge.add_link(boat.address)
     vehicle = await bridge.wait_vehicle(1, timeout=2)
-    with pytest.raises(CommandRefused) as refusal:  # no position yet: ArduPilot refuses GUIDED
+    # ArduPilot takes any mode while disarmed, but an armed boat needs a position estimate
+    await vehicle.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196)  # forced
+    with pytest.raises(CommandRefused) as refusal:
         await vehicle.set_mode("GUIDED")
     assert refusal.value.result_name == "MAV_RESULT_FAILED"
-    assert "requires position" in refusal.value.reason
+    assert "Flight mode change failed" in refusal.value.reason
+    await vehicle.disarm()
     assert refusal.value.command_name == "MAV_CMD_DO_SET_MODE"
     with pytest.raises(CommandRefused) as unsupported:
         await vehicle.command_long(mavlink.MAV_CMD_DO_DIGICAM_CONTROL)

@@ -344,4 +344,4 @@ async def test_a_dead_bridge_task_ends_the_mission_as_an_error_with_the_boats_he
     log = read_log(tmp_path / "mission.jsonl")
     assert log.end["reason"].startswith("error: BackgroundTaskFailed: bridge task 'link watchdog'")
     assert 3 < len(log.steps) < 30
-    assert all(boat.mode == "HOLD" for boat in ref["fleet"].boats)
+    assert all(boat.mode == "LOITER" for boat in ref["fleet"].boats)

@@ -17,7 +17,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from bridge import BridgeError
 from planner.bus import DetectionPublisher
 from planner.mission_log import read_log
 from planner.simulate import SimOptions, simulate
@@ -36,16 +38,16 @@ def listening_on_free_ports(site):
         "zenoh": site.config.zenoh.model_copy(update={"listen": endpoints, "endpoints": []})}))
 
 
-async def start_site_boats(site):
+async def start_site_boats(site, **options):
     """SITL-like boats at the site's deployment cells, pushing to the site's udpin ports
-    (what `trashfleet run` finds there in the field)."""
+    (what `trashfleet run` finds there in the field); ``options`` go to each SitlBoat."""
     from sim.sitl_boat import SitlBoat
 
     boats = []
     for v, (r, c) in zip(site.vehicles, site.deploy_cells, strict=False):
         home = tuple(float(x) for x in site.geo.cell_to_latlon(r, c))
         boat = SitlBoat(v.sysid, home, gcs_port=int(v.mavlink.rsplit(":", 1)[1]),
-                        speedup=SPEEDUP, gps_fix_delay_s=5.0)
+                        speedup=SPEEDUP, gps_fix_delay_s=5.0, **options)
         await boat.start()
         boats.append(boat)
     return boats
@@ -179,7 +181,7 @@ async def test_cancelling_a_mission_holds_the_boats_and_keeps_the_log(pond, tmp_
     log = read_log(tmp_path / "mission.jsonl")
     assert log.end is not None and log.end["reason"] == "cancelled"
     assert 5 <= len(log.steps) < 200
-    assert all(boat.mode == "HOLD" for boat in fleet_ref["fleet"].boats)
+    assert all(boat.mode == "LOITER" for boat in fleet_ref["fleet"].boats)
 
 
 async def test_run_flies_the_site_boats_with_no_simulation(pond, tmp_path):
@@ -197,7 +199,7 @@ async def test_run_flies_the_site_boats_with_no_simulation(pond, tmp_path):
     assert result.reason == "completed" and result.steps == 3
     log = read_log(tmp_path / "mission.jsonl")
     assert len(log.steps) == 3 and all(all(s["sent"]) for s in log.steps)
-    assert all(b.armed and b.mode in ("GUIDED", "HOLD") for b in boats)
+    assert all(b.armed and b.mode == "LOITER" for b in boats)  # held at the end
 
 
 async def test_a_boat_taken_over_by_a_person_is_left_alone(pond, tmp_path):
@@ -288,7 +290,7 @@ async def test_a_policy_that_fails_ends_the_mission_as_an_error_with_the_boats_h
     log = read_log(tmp_path / "mission.jsonl")
     assert log.end["reason"] == "error: RuntimeError: the network file is corrupt"
     assert log.end["steps"] == len(log.steps) == 3
-    assert all(boat.mode == "HOLD" for boat in fleet_ref["fleet"].boats)  # not RTL
+    assert all(boat.mode == "LOITER" for boat in fleet_ref["fleet"].boats)  # not RTL
 
 
 async def test_run_resume_rejoins_the_boats_where_they_are_and_continues_the_log(pond, tmp_path):
@@ -326,3 +328,51 @@ async def test_run_resume_rejoins_the_boats_where_they_are_and_continues_the_log
     assert log.resumes[0]["model_digest"] == log.steps[saved.steps_done - 1]["model_digest"]
     assert [e["reason"] for e in log.stops] == ["cancelled"]
     assert arm_commands == []  # taken back as they were: armed, never armed again
+
+
+async def test_a_freshly_booted_fleet_starts_the_way_ardupilot_needs(pond, tmp_path):
+    """ArduPilot 4.7 boot: pre-arm passes at the fix, but an armed boat takes GUIDED only once
+    its position estimate uses GPS (~19 s later). GUIDED first (a disarmed boat takes any
+    mode), retried, then arm: the mission starts, no boat is left armed in MANUAL."""
+    from planner.field_run import run_mission
+
+    site = listening_on_free_ports(pond)
+    boats = await start_site_boats(site, ekf_gps_delay_s=19.0)
+    try:
+        async with asyncio.timeout(60):
+            result = await run_mission(site, tmp_path, steps=3, speedup=SPEEDUP)
+    finally:
+        for boat in boats:
+            await boat.stop()
+    assert result.reason == "completed" and result.steps == 3
+    assert all(b.armed and b.mode == "LOITER" for b in boats)
+
+
+async def test_a_start_that_fails_half_way_leaves_no_boat_armed_in_manual(pond, tmp_path):
+    """One boat arms but then can never enter GUIDED (here: it drops to MANUAL as it arms, as
+    an RC mode switch would, and its estimate never uses GPS), so the start times out. The
+    boats this mission armed are held or disarmed: none is left armed in MANUAL."""
+    from planner.field_run import run_mission
+
+    site = listening_on_free_ports(pond)
+    boats = await start_site_boats(site)
+    stuck = boats[0]
+    stuck.position_ok, stuck.ekf_gps_delay_s = False, 1e9
+
+    def arm_into_manual(arm, _force):
+        stuck.armed = arm >= 0.5
+        if stuck.armed:
+            stuck.mode = "MANUAL"
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    stuck._arm_disarm = arm_into_manual
+    try:
+        async with asyncio.timeout(60):
+            with pytest.raises(BridgeError):
+                await run_mission(site, tmp_path, steps=3, speedup=SPEEDUP)
+    finally:
+        for boat in boats:
+            await boat.stop()
+    assert not stuck.armed  # LOITER needs a position it has not got: disarmed instead
+    assert not any(b.armed and b.mode == "MANUAL" for b in boats)
+    assert read_log(tmp_path / "mission.jsonl").end["reason"].startswith("error: ")
