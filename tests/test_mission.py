@@ -53,6 +53,25 @@ async def start_site_boats(site, **options):
     return boats
 
 
+async def fly_site_boats(pond, out, *, steps=3, tamper=None, **boat_options):
+    """`trashfleet run` for ``steps`` against SITL-like boats (``boat_options`` each) at a copy
+    of the site listening on free ports; ``tamper(boats)`` runs first. -> (result, boats),
+    the boats stopped."""
+    from planner.field_run import run_mission
+
+    site = listening_on_free_ports(pond)
+    boats = await start_site_boats(site, **boat_options)
+    if tamper is not None:
+        tamper(boats)
+    try:
+        async with asyncio.timeout(60):
+            result = await run_mission(site, out, steps=steps, speedup=SPEEDUP)
+    finally:
+        for boat in boats:
+            await boat.stop()
+    return result, boats
+
+
 @pytest.fixture
 def pond():
     return load_site(POND)
@@ -186,16 +205,7 @@ async def test_cancelling_a_mission_holds_the_boats_and_keeps_the_log(pond, tmp_
 
 async def test_run_flies_the_site_boats_with_no_simulation(pond, tmp_path):
     """`trashfleet run` drives whatever answers at the site's addresses (here SITL boats)."""
-    from planner.field_run import run_mission
-
-    site = listening_on_free_ports(pond)
-    boats = await start_site_boats(site)
-    try:
-        async with asyncio.timeout(60):
-            result = await run_mission(site, tmp_path, steps=3, speedup=SPEEDUP)
-    finally:
-        for boat in boats:
-            await boat.stop()
+    result, boats = await fly_site_boats(pond, tmp_path)
     assert result.reason == "completed" and result.steps == 3
     log = read_log(tmp_path / "mission.jsonl")
     assert len(log.steps) == 3 and all(all(s["sent"]) for s in log.steps)
@@ -334,16 +344,7 @@ async def test_a_freshly_booted_fleet_starts_the_way_ardupilot_needs(pond, tmp_p
     """ArduPilot 4.7 boot: pre-arm passes at the fix, but an armed boat takes GUIDED only once
     its position estimate uses GPS (~19 s later). GUIDED first (a disarmed boat takes any
     mode), retried, then arm: the mission starts, no boat is left armed in MANUAL."""
-    from planner.field_run import run_mission
-
-    site = listening_on_free_ports(pond)
-    boats = await start_site_boats(site, ekf_gps_delay_s=19.0)
-    try:
-        async with asyncio.timeout(60):
-            result = await run_mission(site, tmp_path, steps=3, speedup=SPEEDUP)
-    finally:
-        for boat in boats:
-            await boat.stop()
+    result, boats = await fly_site_boats(pond, tmp_path, ekf_gps_delay_s=19.0)
     assert result.reason == "completed" and result.steps == 3
     assert all(b.armed and b.mode == "LOITER" for b in boats)
 
@@ -352,27 +353,23 @@ async def test_a_start_that_fails_half_way_leaves_no_boat_armed_in_manual(pond, 
     """One boat arms but then can never enter GUIDED (here: it drops to MANUAL as it arms, as
     an RC mode switch would, and its estimate never uses GPS), so the start times out. The
     boats this mission armed are held or disarmed: none is left armed in MANUAL."""
-    from planner.field_run import run_mission
+    boats = []
 
-    site = listening_on_free_ports(pond)
-    boats = await start_site_boats(site)
-    stuck = boats[0]
-    stuck.position_ok, stuck.ekf_gps_delay_s = False, 1e9
+    def arm_into_manual(fleet):
+        boats.extend(fleet)
+        stuck = fleet[0]
+        stuck.position_ok, stuck.ekf_gps_delay_s = False, 1e9
 
-    def arm_into_manual(arm, _force):
-        stuck.armed = arm >= 0.5
-        if stuck.armed:
-            stuck.mode = "MANUAL"
-        return mavlink.MAV_RESULT_ACCEPTED
+        def arm(value, _force):
+            stuck.armed = value >= 0.5
+            if stuck.armed:
+                stuck.mode = "MANUAL"
+            return mavlink.MAV_RESULT_ACCEPTED
 
-    stuck._arm_disarm = arm_into_manual
-    try:
-        async with asyncio.timeout(60):
-            with pytest.raises(BridgeError):
-                await run_mission(site, tmp_path, steps=3, speedup=SPEEDUP)
-    finally:
-        for boat in boats:
-            await boat.stop()
-    assert not stuck.armed  # LOITER needs a position it has not got: disarmed instead
+        stuck._arm_disarm = arm
+
+    with pytest.raises(BridgeError):
+        await fly_site_boats(pond, tmp_path, tamper=arm_into_manual)
+    assert not boats[0].armed  # LOITER needs a position it has not got: disarmed instead
     assert not any(b.armed and b.mode == "MANUAL" for b in boats)
     assert read_log(tmp_path / "mission.jsonl").end["reason"].startswith("error: ")
