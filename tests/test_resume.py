@@ -94,13 +94,14 @@ def test_a_sigkilled_mission_resumes_with_every_step_once_and_the_same_model(tmp
     assert report["steps"] == STEPS and report["reason"] == "completed"
 
 
-def test_sigterm_holds_writes_the_end_record_and_the_mission_can_go_on(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
+def test_a_signal_holds_writes_the_end_record_and_the_mission_can_go_on(tmp_path, sig):
     out = tmp_path / "run"
-    stopped = start_and_signal(out, 4, signal.SIGTERM)
-    assert stopped.returncode == 128 + signal.SIGTERM, stopped.stderr
-    assert "stopped by SIGTERM" in stopped.stdout
+    stopped = start_and_signal(out, 4, sig)
+    assert stopped.returncode == 128 + sig, stopped.stderr
+    assert f"stopped by {sig.name}" in stopped.stdout
     log = read_log(out / "mission.jsonl")
-    assert log.end["reason"] == "cancelled (SIGTERM)"
+    assert log.end["reason"] == f"cancelled ({sig.name})"
     assert log.end["steps"] == len(log.steps) >= 4
     assert "edge" in log.end and "zenoh_rejected" in log.end["edge"]
     events = (out / "planner.log").read_text()  # the run folder's log gets INFO and up
@@ -110,7 +111,7 @@ def test_sigterm_holds_writes_the_end_record_and_the_mission_can_go_on(tmp_path)
     assert done.returncode == 0, done.stderr
     log = read_log(out / "mission.jsonl")
     assert [s["step"] for s in log.steps] == list(range(STEPS))
-    assert [e["reason"] for e in log.stops] == ["cancelled (SIGTERM)"]  # kept on record
+    assert [e["reason"] for e in log.stops] == [f"cancelled ({sig.name})"]  # kept on record
     assert log.end["reason"] == "completed"
 
 
