@@ -96,9 +96,9 @@ class Mission:
         self.resumed_from = resume
         self.runs = [*(resume.runs if resume else []), {"id": self.run_id.id,
                                                         "started": self.run_id.started}]
-        self.version = resume.version if resume else 0
         self.steps_done = resume.steps_done if resume else 0
         if resume is not None:
+            resume.check_site(site.name, list(site.vehicle_ids))
             resume.restore_belief(core.belief)
             core.step = resume.steps_done
             self.rejected.update(resume.rejected)
@@ -201,14 +201,14 @@ class Mission:
         frames = self._drain_detections()
         plan = self.core.plan(latlon, present, frames)
         self.rejected.update(plan.rejected)
-        version = self.version + 1
+        version = self.steps_done + 1  # one model version per step, across resumes too
         self.bus.publish_model(self._model_msg(plan, version))
         sent = await self._send_waypoints(plan)
         self.bus.publish_plan(self._plan_msg(plan, version))
         self.bus.publish_fleet(self._fleet_msg(plan, version))
         arrived = await self._wait_arrival(plan, sent)
         self._write_step(plan, version, frames, sent, arrived, planned)
-        self.version, self.steps_done = version, self.steps_done + 1
+        self.steps_done += 1
         self._save_state()
         if self.on_step is not None:
             self.on_step(plan)
@@ -227,7 +227,7 @@ class Mission:
             return
         extras = self.state_extras() if self.state_extras is not None else {}
         MissionState.capture(
-            self.core.belief, steps_done=self.steps_done, version=self.version, runs=self.runs,
+            self.core.belief, steps_done=self.steps_done, runs=self.runs,
             log_bytes=self.log.bytes_written, rejected=Counter(self.rejected), extras=extras,
             meta={"site": self.site.name, "shape": list(self.core.grid.shape),
                   "vehicles": list(self.site.vehicle_ids)},
@@ -364,7 +364,7 @@ class Mission:
         """The header of a new log, or a resume record in a continued one."""
         if self.resumed_from is not None:
             self.log.resumed(run=self.run_id.id, started=self.run_id.started,
-                             from_step=self.steps_done, version=self.version, steps=steps,
+                             from_step=self.steps_done, version=self.steps_done, steps=steps,
                              model_digest=model_digest(self.core.belief),
                              runs=[r["id"] for r in self.runs])
             return

@@ -1,8 +1,8 @@
 """What a mission writes each step so that a killed planner can resume: ``state.npz``.
 
 After every step record reaches the log (flushed and fsynced), the mission saves its state
-next to it: the shared belief (model and its history, coverage, trails), the planner's step
-counter, the last model version, the run ids so far (the lineage: each resume is a new planner
+next to it: the shared belief (model and its history, coverage, trails), the steps done (also the
+last model version: one per step), the run ids so far (the lineage: each resume is a new planner
 run), the rejected counts, and the byte length of the log up to and including that step's
 record. The file is written to a temporary name, fsynced and renamed over the old one, so at
 any instant ``state.npz`` is one whole step's state (a kill mid-write leaves the previous one).
@@ -10,7 +10,8 @@ any instant ``state.npz`` is one whole step's state (a kill mid-write leaves the
 Resuming (``trashfleet run --resume`` / ``sim --resume``) loads it, cuts the log back to the
 recorded length (a step record written after the last saved state, or a line cut by the kill,
 is removed: that step is planned again, so no step is lost or logged twice), and goes on from
-the next step. Simulated missions add their world (trash, boats) under ``extras``.
+the next step. Simulated missions add their world (trash, boats) under ``extras``. The state
+must be of the same site and fleet (checked).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import zipfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,8 +42,7 @@ class MissionStateError(ValueError):
 class MissionState:
     """One step's durable state (see the module doc)."""
 
-    steps_done: int  # step records in the log (the next step's index)
-    version: int  # model version of the last step (0 before the first)
+    steps_done: int  # step records in the log: the next step's index, the last model version
     runs: list[dict[str, Any]]  # [{"id", "started"}, ...], oldest first
     log_bytes: int
     belief: dict[str, np.ndarray]
@@ -73,7 +74,7 @@ class MissionState:
         """Write ``folder/state.npz`` atomically and durably."""
         path = Path(folder) / STATE_FILE
         tmp = path.with_name(path.name + ".tmp")
-        header = {"format": FORMAT, "steps_done": self.steps_done, "version": self.version,
+        header = {"format": FORMAT, "steps_done": self.steps_done,
                   "runs": self.runs, "log_bytes": self.log_bytes,
                   "belief_head": self.belief_head, "rejected": dict(self.rejected),
                   "meta": self.meta, "extras": sorted(self.extras)}
@@ -94,6 +95,8 @@ class MissionState:
         if not path.is_file():
             raise MissionStateError(f"no {STATE_FILE} in {folder}: nothing to resume (a mission "
                                     "writes it after its first step)")
+        expected = (f"a {FORMAT} file with the belief arrays {list(_BELIEF_ARRAYS)}, as a "
+                    "mission writes it")
         try:
             with np.load(path, allow_pickle=False) as data:
                 header = json.loads(str(data["header"]))
@@ -101,15 +104,27 @@ class MissionState:
                           if k.startswith("belief.")}
                 extras = {k.removeprefix("extra."): data[k] for k in data.files
                           if k.startswith("extra.")}
-        except (OSError, ValueError, KeyError) as exc:
-            raise MissionStateError(f"{path} is not a readable mission state ({exc})") from None
-        if header.get("format") != FORMAT or set(belief) != set(_BELIEF_ARRAYS):
-            raise MissionStateError(f"{path}: expected a {FORMAT} file with the belief arrays "
-                                    f"{list(_BELIEF_ARRAYS)}")
-        return cls(steps_done=int(header["steps_done"]), version=int(header["version"]),
-                   runs=list(header["runs"]), log_bytes=int(header["log_bytes"]),
-                   belief=belief, belief_head=int(header["belief_head"]),
-                   rejected=Counter(header["rejected"]), extras=extras, meta=header["meta"])
+            if header.get("format") != FORMAT or set(belief) != set(_BELIEF_ARRAYS):
+                raise ValueError("another format")
+            return cls(steps_done=int(header["steps_done"]),
+                       runs=list(header["runs"]), log_bytes=int(header["log_bytes"]),
+                       belief=belief, belief_head=int(header["belief_head"]),
+                       rejected=Counter(header["rejected"]), extras=extras,
+                       meta=dict(header["meta"]))
+        # a cut or foreign file fails in zipfile, numpy or json, or has fields of other types
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, EOFError,
+                zipfile.BadZipFile) as exc:
+            raise MissionStateError(f"{path}: expected {expected} ({type(exc).__name__}: "
+                                    f"{exc}); not resuming") from None
+
+    def check_site(self, site_name: str, vehicle_ids: list[str]) -> None:
+        """MissionStateError unless the state was saved by a mission of this site and fleet
+        (a belief of the same shape from another site would be restored silently)."""
+        saved = (self.meta.get("site"), self.meta.get("vehicles"))
+        if saved != (site_name, list(vehicle_ids)):
+            raise MissionStateError(
+                f"the saved state is of site {saved[0]!r} with vehicles {saved[1]}, this "
+                f"mission is {site_name!r} with {list(vehicle_ids)}: resume with that site file")
 
 
 def model_digest(belief: SharedBelief) -> str:

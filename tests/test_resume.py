@@ -145,3 +145,16 @@ def test_a_cut_last_line_is_skipped_and_named(tmp_path):
     assert len(mission.steps) == 1
     assert mission.skipped == [(3, "cut short or not JSON")]
     assert "skipped 1 unreadable line (3: cut short" in mission.skipped_summary()
+
+
+def test_a_damaged_or_foreign_state_is_refused_saying_why(tmp_path):
+    from planner.mission_state import MissionStateError
+
+    (tmp_path / "state.npz").write_bytes(b"PK\x03\x04 cut by the power loss")
+    with pytest.raises(MissionStateError, match="expected a trashfleet-mission-state/1 file"):
+        MissionState.load(tmp_path)
+    state = MissionState(steps_done=3, runs=[], log_bytes=10, belief={}, belief_head=0,
+                         meta={"site": "test-pond", "vehicles": ["scout-1", "scout-2"]})
+    state.check_site("test-pond", ["scout-1", "scout-2"])
+    with pytest.raises(MissionStateError, match="resume with that site file"):
+        state.check_site("plymouth-sound", ["scout-1", "scout-2"])
