@@ -10,8 +10,7 @@ from .bus import BusConfig, ZenohBus
 from .bus_security import planner_security
 from .core import PlannerCore
 from .mission import Mission, MissionOptions, MissionResult
-from .mission_log import MissionLog
-from .mission_state import MissionState
+from .mission_state import MissionState, open_run_log
 from .site import Site
 from .site_policy import site_policy
 
@@ -25,9 +24,7 @@ async def run_mission(site: Site, out: Path, steps: int | None = None,
     out.mkdir(parents=True, exist_ok=True)
     state = MissionState.load(out) if resume else None
     core = PlannerCore(site, site_policy(site))
-    log_path = out / "mission.jsonl"
-    log = MissionLog.resume(log_path, state.log_bytes) if state else MissionLog(log_path)
-    with log as mission_log:
+    with open_run_log(out, state) as mission_log:
         bus_config = BusConfig.from_site(site, security=planner_security(site))
         bridge = Bridge(area=site.water_area, signing=site.signing_keys or None,
                         require_signing=site.require_signing)

@@ -29,6 +29,8 @@ import numpy as np
 
 from sim import SharedBelief
 
+from .mission_log import MissionLog
+
 FORMAT = "trashfleet-mission-state/1"
 STATE_FILE = "state.npz"
 _BELIEF_ARRAYS = ("_models", "coverage", "covered_count", "trail")
@@ -125,6 +127,13 @@ class MissionState:
             raise MissionStateError(
                 f"the saved state is of site {saved[0]!r} with vehicles {saved[1]}, this "
                 f"mission is {site_name!r} with {list(vehicle_ids)}: resume with that site file")
+
+
+def open_run_log(folder: Path, state: MissionState | None) -> MissionLog:
+    """The run's ``mission.jsonl``: a new log, or the old one cut back to what ``state``
+    covers (a resume)."""
+    path = Path(folder) / "mission.jsonl"
+    return MissionLog.resume(path, state.log_bytes) if state is not None else MissionLog(path)
 
 
 def model_digest(belief: SharedBelief) -> str:

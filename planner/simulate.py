@@ -32,8 +32,7 @@ from .bus import BusConfig, DetectionPublisher, ZenohBus, open_session
 from .bus_security import BusCredentials, BusSecurity, generate_credentials
 from .core import PlannerCore
 from .mission import Mission, MissionOptions, MissionResult
-from .mission_log import MissionLog
-from .mission_state import MissionState
+from .mission_state import MissionState, open_run_log
 from .site import Site
 from .site_policy import site_policy
 
@@ -244,7 +243,7 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
     bus_config = BusConfig.from_site(site, listen=endpoints, connect=[], **_planner_bus(credentials))
     start = time.monotonic()
     result: MissionResult | None = None
-    with _open_log(out / "mission.jsonl", state) as mission_log:
+    with open_run_log(out, state) as mission_log:
         bridge = Bridge(area=site.water_area, signing=key, require_signing=key is not None)
         async with ZenohBus.open(bus_config) as bus, bridge:
             await fleet.start()
@@ -286,11 +285,6 @@ def _planner_bus(credentials: BusCredentials | None) -> dict[str, Any]:
     if credentials is None:
         return {}
     return {"mode": "router", "security": BusSecurity.for_role(credentials, "planner")}
-
-
-def _open_log(path: Path, state: MissionState | None) -> MissionLog:
-    """A new log, or the old one cut back to what ``state`` covers."""
-    return MissionLog.resume(path, state.log_bytes) if state is not None else MissionLog(path)
 
 
 def _report(site: Site, policy: Policy, core: PlannerCore, fleet: SimulatedFleet,
