@@ -17,6 +17,8 @@ from .errors import (
     CommandTimeout,
     MissionTransferError,
     ModeError,
+    ParamMissing,
+    ParamNotSet,
     TargetNotAccepted,
     TargetOutsideArea,
     TransportError,
@@ -26,6 +28,7 @@ from .errors import (
 )
 from .link import Link
 from .mission_protocol import Fence, MissionItem
+from .params import ParamValue
 from .signing import SigningPolicy, generate_signing_key, load_signing_key, passphrase_key
 from .telemetry import Telemetry, distance_m
 from .transport import Address, parse_address
@@ -34,7 +37,8 @@ from .vehicle import Area, StatusText, StreamRates, Vehicle
 __all__ = [
     "LOST_AFTER_S", "Address", "Area", "ArmingRefused", "BackgroundTaskFailed", "Bridge",
     "BridgeError", "BridgeTimeout", "CommandRefused", "CommandTimeout", "Fence", "Link",
-    "MissionItem", "MissionTransferError", "ModeError", "SigningPolicy", "StatusText",
+    "MissionItem", "MissionTransferError", "ModeError", "ParamMissing", "ParamNotSet",
+    "ParamValue", "SigningPolicy", "StatusText",
     "StreamRates", "TargetNotAccepted", "TargetOutsideArea", "Telemetry", "TransportError",
     "Vehicle", "VehicleEvent", "VehicleLost", "VehicleNotFound", "WrongMode", "distance_m",
     "generate_signing_key", "load_signing_key", "parse_address", "passphrase_key",

@@ -96,6 +96,7 @@ RULES: dict[str, tuple[Rule, ...]] = {
     "POSITION_TARGET_GLOBAL_INT": (  # goto's read-back compares lat_int/lon_int
         _lat("lat_int"), _lon("lon_int"),
     ),
+    "HOME_POSITION": (_lat("latitude"), _lon("longitude")),  # where RTL goes
     "MISSION_ITEM_INT": (  # a fence download turns param1 into a vertex count
         *_finite_rules("param1"),
     ),

@@ -120,3 +120,27 @@ class BackgroundTaskFailed(BridgeError):
     def __init__(self, task: str, cause: BaseException) -> None:
         self.task = task
         super().__init__(f"bridge task {task!r} died: {type(cause).__name__}: {cause}")
+
+
+class ParamMissing(BridgeTimeout):
+    """A parameter read got no PARAM_VALUE, even after retries: the autopilot has no such
+    parameter (ArduPilot does not answer for unknown names) or the link is silent."""
+
+    def __init__(self, sysid: int, name: str, timeout: float) -> None:
+        self.sysid = sysid
+        self.name = name
+        self.timeout = timeout
+        super().__init__(f"system {sysid} did not answer for parameter {name} within "
+                         f"{timeout:.1f} s (no such parameter on this autopilot?)")
+
+
+class ParamNotSet(BridgeError):
+    """A PARAM_SET was not taken: the read-back shows another value, or none came."""
+
+    def __init__(self, sysid: int, name: str, wanted: float, got: float | None) -> None:
+        self.sysid = sysid
+        self.name = name
+        self.wanted = wanted
+        self.got = got
+        seen = "no read-back" if got is None else f"it reads back {got:g}"
+        super().__init__(f"system {sysid} did not take {name} = {wanted:g}: {seen}")

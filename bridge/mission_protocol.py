@@ -196,6 +196,10 @@ async def _upload(
                 continue
             misses = 0
             if msg.get_type() == "MISSION_ACK":
+                if msg.type == mavlink.MAV_MISSION_INVALID_SEQUENCE:
+                    # ArduPilot's complaint about a duplicate item (it re-requested one we
+                    # had answered, both answers arrived); its transfer goes on
+                    continue
                 if msg.type != mavlink.MAV_MISSION_ACCEPTED:
                     raise MissionTransferError("upload refused", msg.type)
                 return

@@ -38,6 +38,8 @@ class Telemetry:
     gps_fix_type: int | None = None
     satellites_visible: int | None = None
     prearm_ok: bool | None = None
+    home_lat: float | None = None  # the autopilot's home (HOME_POSITION): where RTL goes
+    home_lon: float | None = None
     lost: bool = False
 
     @property
@@ -83,6 +85,9 @@ def fold(state: Telemetry, msg: mavlink.MAVLink_message, autopilot: int, now: fl
             prearm_ok=bool(msg.onboard_control_sensors_health & PREARM_BIT)
             if prearm_known else state.prearm_ok,
         )
+    if kind == "HOME_POSITION":
+        return replace(state, time=now, home_lat=msg.latitude * 1e-7,
+                       home_lon=msg.longitude * 1e-7)
     if kind == "GPS_RAW_INT":
         return replace(
             state, time=now, gps_fix_type=msg.fix_type,

@@ -19,6 +19,7 @@ from typing import Protocol, TypeVar
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from . import mission_protocol as mp
+from . import params
 from .errors import (
     ArmingRefused,
     BridgeError,
@@ -52,7 +53,8 @@ POSITION_ONLY_MASK = (
 _ARM_RETRY_RESULTS = (
     mavlink.MAV_RESULT_FAILED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_DENIED,
 )
-_TELEMETRY_TYPES = ("GLOBAL_POSITION_INT", "HEARTBEAT", "SYS_STATUS", "GPS_RAW_INT")
+_TELEMETRY_TYPES = ("GLOBAL_POSITION_INT", "HEARTBEAT", "SYS_STATUS", "GPS_RAW_INT",
+                    "HOME_POSITION")
 _LINK_EVENT = "_LINK"  # pseudo message type: wakes listeners when the link state flips
 
 
@@ -131,6 +133,7 @@ class Vehicle:
         self._link_callbacks: list[LinkCallback] = []
         self._command_locks: dict[int, asyncio.Lock] = {}
         self._mission_lock = asyncio.Lock()
+        self._param_lock = asyncio.Lock()
         self._clock_origin = clock_origin
         self._confirm_targets = True
         self._signing = signing if signing is not None else SigningPolicy()
@@ -421,8 +424,32 @@ class Vehicle:
         await self.set_mode("HOLD" if self.is_px4 else "LOITER")
 
     async def return_to_launch(self) -> None:
-        """Go home (RTL mode)."""
+        """Go home (RTL mode): to the autopilot's home (see :meth:`home`)."""
         await self.set_mode("RTL")
+
+    async def home(self, timeout: float = 3.0) -> tuple[float, float]:
+        """The autopilot's home, (lat, lon), asked for with REQUEST_MESSAGE(HOME_POSITION).
+
+        ArduPilot sets home where the boat arms, so the first position heard is not home."""
+        msg = await self.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION, timeout=timeout)
+        return msg.latitude * 1e-7, msg.longitude * 1e-7
+
+    # -- parameters ----------------------------------------------------------------------------
+
+    async def get_param(self, name: str) -> params.ParamValue:
+        """Read one parameter; ParamMissing when the autopilot has no parameter of that name."""
+        self._check_link()
+        async with self._param_lock:
+            return await self._unless_lost(params.read(self, name, bytewise=self.is_px4))
+
+    async def set_param(self, name: str, value: float,
+                        current: params.ParamValue | None = None) -> params.ParamValue:
+        """Set one parameter and return what the autopilot reads back (ParamNotSet when that
+        is not ``value``). It is read first for its type unless ``current`` is given."""
+        current = current if current is not None else await self.get_param(name)
+        async with self._param_lock:
+            return await self._unless_lost(params.write(self, current, value,
+                                                        bytewise=self.is_px4))
 
     # -- signing -------------------------------------------------------------------------------
 
@@ -583,9 +610,20 @@ class Vehicle:
         async with self._mission_lock:
             await mp.clear_items(self, mp.FENCE, timeout=timeout)
 
-    async def enable_fence(self, enable: bool = True) -> None:
-        """Turn fence enforcement on or off."""
-        await self.command_long(mavlink.MAV_CMD_DO_FENCE_ENABLE, 1 if enable else 0)
+    async def enable_fence(self, enable: bool = True, timeout: float = 5.0,
+                           retry_s: float = 0.5) -> None:
+        """Turn fence enforcement on or off, re-trying while refused: ArduPilot refuses the
+        enable right after an upload (the fence is still loading) and takes it ~1 s later."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        while True:
+            try:
+                await self.command_long(mavlink.MAV_CMD_DO_FENCE_ENABLE, 1 if enable else 0)
+                return
+            except CommandRefused:
+                if loop.time() + retry_s > deadline:
+                    raise
+            await asyncio.sleep(retry_s)
 
     async def upload_mission(self, items: Sequence[mp.MissionItem], timeout: float = 15.0) -> None:
         """Upload waypoint mission items (for the mission service)."""

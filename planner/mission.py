@@ -1,6 +1,8 @@
 """The asyncio mission service: boats through the bridge, the shared model on Zenoh, policies in between.
 
-Start: connect every boat, wait until each is ready, upload the geofence, arm, GUIDED. Then
+Start: connect every boat, set the autopilot parameters the mission depends on
+(``planner.autopilot_setup``: fence type and action, speed, waypoint radius; the originals are
+logged), upload the geofence, GUIDED, wait until each is ready, arm, GUIDED again. Then
 each step: read positions, fuse the detections received since the last step (each boat's
 latest camera frame) into the shared belief, publish the model, let the team policies choose
 one move per boat (``PlannerCore``), send the waypoints, publish the plan and fleet state, and
@@ -32,6 +34,7 @@ import numpy as np
 
 from bridge import Bridge, BridgeError, CommandRefused, ModeError, Vehicle, distance_m
 
+from . import autopilot_setup
 from .bus import ZenohBus
 from .core import Detection, PlannerCore, StepPlan
 from .messages import FleetMsg, GridInfo, ModelMsg, PlanMsg, PlanTarget, Run, VehicleStatus
@@ -97,6 +100,10 @@ class Mission:
         self.runs = [*(resume.runs if resume else []), {"id": self.run_id.id,
                                                         "started": self.run_id.started}]
         self.steps_done = resume.steps_done if resume else 0
+        # each boat's autopilot parameters as the first run found them (vehicle id -> name ->
+        # value): a resumed run reads back its own settings, so it keeps the first run's
+        self.autopilot_originals: dict[str, dict[str, float]] = dict(
+            resume.meta.get("autopilot_originals", {})) if resume else {}
         if resume is not None:
             resume.check_site(site.name, list(site.vehicle_ids))
             resume.restore_belief(core.belief)
@@ -127,6 +134,7 @@ class Mission:
 
         async def one(boat: Vehicle) -> None:
             deadline = asyncio.get_running_loop().time() + ready_s
+            await self._configure_autopilot(boat)
             await boat.upload_fence(fence.inclusion_rings[0], exclusions=fence.exclusion_rings)
             if not boat.state.armed:
                 await _until_accepted(lambda: boat.set_mode("GUIDED"), deadline)
@@ -135,8 +143,34 @@ class Mission:
                 await boat.arm(timeout=_left(deadline))
             await _until_accepted(lambda: boat.set_mode("GUIDED"), deadline)
             self._flying.add(boat.sysid)
+            if boat.is_px4:  # no common speed parameter: PX4 takes DO_CHANGE_SPEED
+                await _try_speed(boat, self._vehicle_of(boat).speed_mps)
 
         await asyncio.gather(*(one(b) for b in self.vehicles.values()))
+
+    def _vehicle_of(self, boat: Vehicle):
+        return next(v for v in self.site.vehicles if v.sysid == boat.sysid)
+
+    async def _configure_autopilot(self, boat: Vehicle) -> None:
+        """Set (and read back) what the mission needs in ``boat``'s parameters; log them."""
+        vehicle = self._vehicle_of(boat)
+        arrival_m = self.options.arrive_fraction * self.site.cell_size_m
+        settings = autopilot_setup.settings_for(boat, vehicle.speed_mps, arrival_m,
+                                                self.site.config.autopilot.fence_action)
+        changes = await autopilot_setup.configure(boat, settings)
+        originals = self.autopilot_originals.setdefault(vehicle.id, {})
+        for change in changes:
+            originals.setdefault(change.name, change.was)
+        self.log.autopilot(vehicle=vehicle.id, sysid=boat.sysid, event="configured",
+                           params={c.name: c.record() for c in changes})
+
+    async def _restore_autopilot(self, boat: Vehicle) -> None:
+        """Put back the parameters the mission changed (the site's ``restore_params``)."""
+        vehicle = self._vehicle_of(boat)
+        originals = self.autopilot_originals.get(vehicle.id, {})
+        await autopilot_setup.restore(boat, originals)
+        self.log.autopilot(vehicle=vehicle.id, sysid=boat.sysid, event="restored",
+                           params=dict(originals))
 
     # -- the loop --------------------------------------------------------------------------------
     async def run(self) -> MissionResult:
@@ -230,7 +264,8 @@ class Mission:
             self.core.belief, steps_done=self.steps_done, runs=self.runs,
             log_bytes=self.log.bytes_written, rejected=Counter(self.rejected), extras=extras,
             meta={"site": self.site.name, "shape": list(self.core.grid.shape),
-                  "vehicles": list(self.site.vehicle_ids)},
+                  "vehicles": list(self.site.vehicle_ids),
+                  "autopilot_originals": self.autopilot_originals},
         ).save(self.options.state_dir)
 
     def _positions(self) -> np.ndarray:
@@ -318,9 +353,13 @@ class Mission:
         home = ((reason == "completed" and mission.return_home)
                 or (reason.startswith("error") and mission.return_home_on_error))
 
+        restore = self.site.config.autopilot.restore_params
+
         async def one(boat: Vehicle) -> None:
             with contextlib.suppress(BridgeError, asyncio.TimeoutError):
                 await asyncio.wait_for(boat.return_to_launch() if home else boat.hold(), 5.0)
+            if restore:
+                await self._restore_quietly(boat)
 
         boats = [b for b in self.vehicles.values() if self._plannable(b)]
         # armed by us but never flown (the start failed half-way): not a person's boat
@@ -329,6 +368,12 @@ class Mission:
         jobs = [*(one(b) for b in boats), *(_hold_or_disarm(b) for b in stranded)]
         if jobs:
             await asyncio.shield(asyncio.gather(*jobs))
+
+    async def _restore_quietly(self, boat: Vehicle) -> None:
+        try:
+            await asyncio.wait_for(self._restore_autopilot(boat), 10.0)
+        except (BridgeError, asyncio.TimeoutError) as exc:
+            log.warning("system %d: parameters not restored: %s", boat.sysid, _describe(exc))
 
     # -- messages and log --------------------------------------------------------------------------
     def _model_msg(self, plan: StepPlan, version: int) -> ModelMsg:
@@ -412,6 +457,14 @@ async def _until_accepted(change: Callable[[], Any], deadline: float,
             if loop.time() + retry_s >= deadline:
                 raise
         await asyncio.sleep(retry_s)
+
+
+async def _try_speed(boat: Vehicle, speed_mps: float) -> None:
+    """DO_CHANGE_SPEED where the autopilot takes it; a refusal is logged, not fatal."""
+    try:
+        await boat.set_speed(speed_mps)
+    except BridgeError as exc:
+        log.warning("system %d kept its own cruise speed: %s", boat.sysid, _describe(exc))
 
 
 def _left(deadline: float, floor_s: float = 1.0) -> float:

@@ -89,6 +89,10 @@ class MissionLog:
     def end(self, **fields: Any) -> None:
         self.write({"type": "end", **fields})
 
+    def autopilot(self, **fields: Any) -> None:
+        """One boat's autopilot parameters as found and as set (or restored)."""
+        self.write({"type": "autopilot", **fields})
+
     def close(self) -> None:
         if self._file is not None:
             self._file.close()
@@ -120,13 +124,15 @@ def _plain(value: object) -> object:
 @dataclass
 class LoggedMission:
     """A mission read back: header, step records in order, end record (None if cut short),
-    resume records, and the lines skipped as unreadable (line number, why)."""
+    resume records, autopilot parameter records, and the lines skipped as unreadable (line
+    number, why)."""
 
     header: dict[str, Any]
     steps: list[dict[str, Any]] = field(default_factory=list)
     end: dict[str, Any] | None = None
     resumes: list[dict[str, Any]] = field(default_factory=list)
     stops: list[dict[str, Any]] = field(default_factory=list)  # end records followed by a resume
+    autopilot: list[dict[str, Any]] = field(default_factory=list)
     skipped: list[tuple[int, str]] = field(default_factory=list)
 
     @property
@@ -184,6 +190,8 @@ def _add_record(mission: LoggedMission, record: dict[str, Any]) -> None:
         mission.steps.append(record)
     elif kind == "end":
         mission.end = record
+    elif kind == "autopilot":
+        mission.autopilot.append(record)
     elif kind == "resume":
         mission.resumes.append(record)
         if mission.end is not None:  # the mission was stopped, then continued

@@ -273,6 +273,16 @@ class MissionConfig(_Strict):
         return self
 
 
+class AutopilotConfig(_Strict):
+    """What the mission sets in each autopilot before arming (planner/autopilot_setup.py):
+    polygon-only fence, this breach action, the boat's speed, a waypoint radius inside the
+    arrival rule. ``restore_params``: put the parameters back as they were at the end."""
+
+    fence_action: Literal["hold", "rtl", "report"] = Field(
+        "hold", description="what the autopilot does on a fence breach (hold = hold position)")
+    restore_params: bool = False
+
+
 class ZenohConfig(_Strict):
     """Zenoh session settings of the planner. ``listen``: where the planner listens (boats and
     viewers connect there; ``trashfleet sim`` uses it with ``--site-ports``); ``endpoints``:
@@ -325,5 +335,6 @@ class SiteConfig(_Strict):
     fleet: Annotated[list[VehicleConfig], Len(min_length=1)]
     mission: MissionConfig
     zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
+    autopilot: AutopilotConfig = Field(default_factory=AutopilotConfig)
     policy: PolicyConfig = Field(default_factory=PolicyConfig)
     mavlink_signing: MavlinkSigningConfig | None = None
