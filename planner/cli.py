@@ -479,6 +479,14 @@ def _sim_arguments(parser: argparse.ArgumentParser) -> None:
                              "credentials in the run folder, all links authenticated)")
     parser.add_argument("--zenoh-tls", action="store_true",
                         help="also TLS with a local CA and per-node certificates on Zenoh")
+    parser.add_argument("--autopilot", choices=("mock", "ardupilot"), default="mock",
+                        help="the boats' autopilots: 'mock' (built-in SITL-like boats, the "
+                             "default) or 'ardupilot' (real ArduPilot Rover SITL processes, "
+                             "one per boat, on loopback)")
+    parser.add_argument("--ardurover", metavar="PATH",
+                        help="the ArduPilot Rover SITL binary for --autopilot ardupilot "
+                             "(default: $TRASHFLEET_ARDUROVER; its default parameters are "
+                             "read from params/ next to it)")
     _service_arguments(parser)
 
 
@@ -527,14 +535,17 @@ def _run_sim(args: argparse.Namespace) -> int:
     site = _site_or_default(_resumed_site_path(args))
     if args.speedup <= 0 or (args.steps is not None and args.steps < 1):
         raise CliError("--speedup must be > 0 and --steps >= 1")
+    ardurover = _ardurover(args)
     out = _mission_out(args, site)
     _check_resume_folder(args, out)
     options = SimOptions(out=out, speedup=args.speedup, seed=args.seed, steps=args.steps,
                          free_ports=not args.site_ports, resume=bool(args.resume),
-                         secure=not args.insecure, zenoh_tls=args.zenoh_tls)
+                         secure=not args.insecure, zenoh_tls=args.zenoh_tls,
+                         autopilot=args.autopilot, ardurover=ardurover)
     steps = args.steps or site.mission_steps
     verb = "resuming the simulated mission" if args.resume else "simulated mission"
-    print(f"{verb} on {site.name} ({site.path}): {len(site.vehicles)} boats, "
+    boats = "ArduPilot SITL boats" if ardurover else "boats"
+    print(f"{verb} on {site.name} ({site.path}): {len(site.vehicles)} {boats}, "
           f"{steps} steps, speed-up {args.speedup:g}x; writing {out}", flush=True)
     with _mission_progress(not args.no_progress, steps) as on_step:
         report = _run_service(args, out, simulate(site, options, on_step=on_step))
@@ -543,6 +554,20 @@ def _run_sim(args: argparse.Namespace) -> int:
     print(report.summary())
     print(f"report: {out / 'report.json'}\nfigure: {report.png}")
     return 0
+
+
+def _ardurover(args: argparse.Namespace) -> Path | None:
+    """The ardurover binary --autopilot ardupilot runs (None for the mock), or CliError."""
+    if args.autopilot != "ardupilot":
+        if args.ardurover:
+            raise CliError("--ardurover is for --autopilot ardupilot")
+        return None
+    from sim.ardupilot_sitl import ArduPilotError, resolve_ardurover
+
+    try:
+        return resolve_ardurover(args.ardurover)
+    except ArduPilotError as exc:
+        raise CliError(str(exc)) from None
 
 
 def _check_resume_folder(args: argparse.Namespace, out: Path) -> None:

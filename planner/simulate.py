@@ -17,12 +17,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from bridge import Bridge, generate_signing_key, load_signing_key
 from policies.base import Policy
+from sim.ardupilot_sitl import ArduPilotBoat, resolve_ardurover
 from sim.boat_model import BoatParams
 from sim.field_world import FieldWorld
 from sim.metrics import mse_paper, mse_plain
@@ -51,6 +52,8 @@ class SimOptions:
     resume: bool = False  # continue the mission whose state.npz and log are in ``out``
     secure: bool = True  # Zenoh user/password + ACL (and MAVLink signing): throwaway keys in out
     zenoh_tls: bool = False  # also TLS with a local CA (mTLS) on the planner's endpoint
+    autopilot: str = "mock"  # "mock": our SITL-like boats; "ardupilot": real Rover SITL
+    ardurover: Path | None = None  # the ardurover binary (default: $TRASHFLEET_ARDUROVER)
 
 
 @dataclass
@@ -99,6 +102,22 @@ def _gcs_port(address: str) -> int:
 
 
 CREDENTIALS_DIR = "credentials"
+AUTOPILOTS = ("mock", "ardupilot")
+ARDUPILOT_DIR = "ardupilot"  # the real autopilots' working folders, one per boat, in ``out``
+
+
+class Boat(Protocol):
+    """What the simulated fleet needs from a boat, mock or real autopilot."""
+
+    @property
+    def position(self) -> tuple[float, float]: ...
+
+    @property
+    def link_up(self) -> bool: ...
+
+    async def start(self) -> None: ...
+
+    async def stop(self) -> None: ...
 
 
 class SimulatedFleet:
@@ -118,28 +137,38 @@ class SimulatedFleet:
         self._start_positions: list[tuple[float, float]] | None = None
         if saved:
             self._restore(saved)
-        self.boats: list[SitlBoat] = []
+        self.boats: list[Boat] = []
         self._task: asyncio.Task | None = None
         self._sessions: list[Any] = []
         self._publishers: list[DetectionPublisher] = []
 
     async def start(self) -> None:
+        """Start the boats (each pushing MAVLink to its site address), their detectors' Zenoh
+        sessions and the camera loop."""
         for i, v in enumerate(self.site.vehicles):
-            home = self._start_position(i)
-            params = BoatParams(cruise_speed_m_s=v.speed_mps,
-                                acceptance_radius_m=0.2 * self.site.cell_size_m)
-            boat = SitlBoat(v.sysid, home, gcs_port=_gcs_port(v.mavlink),
-                            speedup=self.options.speedup,
-                            gps_fix_delay_s=self.options.gps_fix_delay_s, params=params,
-                            signing_key=self.signing_key)
+            boat = self._make_boat(v, self._start_position(i))
+            self.boats.append(boat)  # before start: stop() ends a half-started one too
             await boat.start()
-            self.boats.append(boat)
         # the boats' onboard detectors: one Zenoh session each, logged in as that boat
         for v in self.site.vehicles:
             session = await asyncio.to_thread(self.open_client, "boat", v.id)
             self._sessions.append(session)
             self._publishers.append(DetectionPublisher(session, self.site.key_prefix, v.id))
         self._task = asyncio.create_task(self._cameras())
+
+    def _make_boat(self, v: Any, home: tuple[float, float]) -> Boat:
+        """Boat ``v`` of the site at ``home``: a mock, or a real ArduPilot Rover SITL."""
+        if self.options.autopilot == "ardupilot":
+            binary = resolve_ardurover(self.options.ardurover)
+            return ArduPilotBoat(binary, v.sysid, home, gcs_port=_gcs_port(v.mavlink),
+                                 workdir=Path(self.options.out) / ARDUPILOT_DIR / f"boat-{v.id}",
+                                 speedup=self.options.speedup, signing_key=self.signing_key)
+        params = BoatParams(cruise_speed_m_s=v.speed_mps,
+                            acceptance_radius_m=0.2 * self.site.cell_size_m)
+        return SitlBoat(v.sysid, home, gcs_port=_gcs_port(v.mavlink),
+                        speedup=self.options.speedup,
+                        gps_fix_delay_s=self.options.gps_fix_delay_s, params=params,
+                        signing_key=self.signing_key)
 
     @property
     def detector_runs(self) -> list[str]:
@@ -224,7 +253,14 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
                    on_step: Callable[[Any], None] | None = None,
                    mission_hook: Callable[[Mission, SimulatedFleet], None] | None = None) -> SimReport:
     """Run one simulated mission end to end; writes mission.jsonl, state.npz, report.json and a
-    PNG into ``options.out``. With ``options.resume`` it goes on from the state saved there."""
+    PNG into ``options.out``. With ``options.resume`` it goes on from the state saved there.
+    ``options.autopilot`` "ardupilot" flies real ArduPilot Rover SITL boats (working folders
+    in ``out/ardupilot``) instead of the mock ones."""
+    if options.autopilot not in AUTOPILOTS:
+        raise ValueError(f"autopilot must be one of {', '.join(AUTOPILOTS)}, "
+                         f"got {options.autopilot!r}")
+    if options.autopilot == "ardupilot":
+        resolve_ardurover(options.ardurover)  # before anything starts: one clear error
     if options.free_ports:
         site, endpoints = on_free_ports(site)
     else:
@@ -243,22 +279,38 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
     bus_config = BusConfig.from_site(site, listen=endpoints, connect=[], **_planner_bus(credentials))
     start = time.monotonic()
     result: MissionResult | None = None
-    with open_run_log(out, state) as mission_log:
-        bridge = Bridge(area=site.water_area, signing=key, require_signing=key is not None)
-        async with ZenohBus.open(bus_config) as bus, bridge:
-            await fleet.start()
-            try:
-                mission = Mission(site, core, bridge, bus, mission_log,
-                                  MissionOptions(speedup=options.speedup, steps=options.steps,
-                                                 state_dir=out),
-                                  observer=fleet.truth, resume=state, state_extras=fleet.snapshot)
-                mission.on_step = on_step
-                if mission_hook is not None:
-                    mission_hook(mission, fleet)
-                result = await mission.run()
-            finally:
-                await fleet.stop()
+    try:
+        with open_run_log(out, state) as mission_log:
+            bridge = Bridge(area=site.water_area, signing=key, require_signing=key is not None)
+            async with ZenohBus.open(bus_config) as bus, bridge:
+                try:
+                    await fleet.start()  # in the try: a boat that fails to start stops the rest
+                    mission = Mission(site, core, bridge, bus, mission_log,
+                                      MissionOptions(speedup=options.speedup,
+                                                     steps=options.steps, state_dir=out),
+                                      observer=fleet.truth, resume=state,
+                                      state_extras=fleet.snapshot)
+                    mission.on_step = on_step
+                    if mission_hook is not None:
+                        mission_hook(mission, fleet)
+                    result = await mission.run()
+                finally:
+                    await fleet.stop()
+    except BaseException:
+        if state is None:
+            _drop_empty_log(out)
+        raise
     return _report(site, policy, core, fleet, result, out, time.monotonic() - start)
+
+
+def _drop_empty_log(out: Path) -> None:
+    """Remove the new mission's log if nothing was written to it: a mission that never
+    started (a Zenoh port in use, an autopilot that would not boot) leaves no log behind, so
+    the same ``--out`` can be used again."""
+    path = out / "mission.jsonl"
+    with contextlib.suppress(OSError):
+        if path.stat().st_size == 0:
+            path.unlink()
 
 
 def _mission_credentials(out: Path, site: Site, options: SimOptions) -> BusCredentials:

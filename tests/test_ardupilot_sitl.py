@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import asyncio
 import secrets
+import socket
 import statistics
 import time
 from pathlib import Path
 
 import pytest
+import pytest_asyncio
 import yaml
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -28,8 +30,10 @@ from planner.field_run import run_mission
 from planner.mission import MissionOptions
 from planner.mission_log import read_log
 from planner.site import Site, load_site
-from tests.ardupilot_fixtures import SitlBoatProcess, boot_boats, free_tcp_port, need_sitl
+from sim.ardupilot_sitl import ArduPilotBoat
+from tests.ardupilot_fixtures import free_port, need_sitl
 
+pytestmark = pytest.mark.asyncio(loop_scope="module")  # the boats live in the module's loop
 ROOT = Path(__file__).resolve().parents[1]
 PLYMOUTH = ROOT / "field_configs" / "plymouth_sound.yaml"
 SPEEDUP = 20.0
@@ -38,13 +42,13 @@ ARRIVAL_M = MissionOptions().arrive_fraction * 10.0  # Plymouth's cells are 10 m
 WP_RADIUS_M = waypoint_radius_m(ARRIVAL_M)
 
 
-def plymouth_pair(folder: Path, boats: list[SitlBoatProcess], **mission: object) -> Site:
-    """The shipped site with only FLEET, each on its SITL boat's SERIAL1, a free Zenoh port."""
+def plymouth_pair(folder: Path, boats: list[ArduPilotBoat], **mission: object) -> Site:
+    """The shipped site with only FLEET, each on its SITL boat's udpin port, a free Zenoh port."""
     config = yaml.safe_load(PLYMOUTH.read_text())
     by_id = {v["id"]: v for v in config["fleet"]}
-    config["fleet"] = [{**by_id[name], "mavlink": boat.serial(1)}
+    config["fleet"] = [{**by_id[name], "mavlink": radio(boat)}
                        for name, boat in zip(FLEET, boats, strict=True)]
-    config["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_tcp_port()}"]
+    config["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
     config["mission"].update({"steps": 3, "return_home": False, **mission})
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "site.yaml"
@@ -52,19 +56,38 @@ def plymouth_pair(folder: Path, boats: list[SitlBoatProcess], **mission: object)
     return load_site(path)
 
 
-@pytest.fixture(scope="module")
-def fleet(tmp_path_factory):
-    """Two freshly booted SITL motorboats at the shipped site's first deployment cells."""
-    need_sitl()
+def radio(boat: ArduPilotBoat) -> str:
+    """The planner's link to ``boat``: SERIAL1 pushes to this udpin port."""
+    return f"udpin:127.0.0.1:{boat.gcs_port}"
+
+
+def second_station(boat: ArduPilotBoat) -> str:
+    """Another ground station's link: SERIAL2, a TCP server."""
+    return f"tcp:127.0.0.1:{boat.ports[2]}"
+
+
+@pytest_asyncio.fixture(scope="module", loop_scope="module")
+async def fleet(tmp_path_factory):
+    """Two freshly booted SITL motorboats at the shipped site's first deployment cells, with
+    ArduPilot's default stream rates (what a field ground station meets)."""
+    binary = need_sitl()
     folder = tmp_path_factory.mktemp("ardupilot")
     shipped = load_site(PLYMOUTH)
     index = {v.id: i for i, v in enumerate(shipped.vehicles)}
-    homes = [(shipped.vehicle(name).sysid,
-              *shipped.geo.cell_to_latlon(*shipped.deploy_cells[index[name]]))
-             for name in FLEET]
-    with boot_boats(folder / "boats", homes, SPEEDUP) as boats:
-        yield {"boats": boats, "folder": folder, "homes": [(lat, lon) for _, lat, lon in homes],
-               "site": plymouth_pair(folder / "site", boats), "booted": time.time()}
+    homes = [shipped.geo.cell_to_latlon(*shipped.deploy_cells[index[name]]) for name in FLEET]
+    boats = [ArduPilotBoat(binary, shipped.vehicle(name).sysid, home,
+                           gcs_port=free_port(socket.SOCK_DGRAM), workdir=folder / name,
+                           speedup=SPEEDUP, default_streams=True)
+             for name, home in zip(FLEET, homes, strict=True)]
+    booted = time.time()
+    try:
+        for boat in boats:
+            await boat.start()
+        yield {"boats": boats, "folder": folder, "homes": homes, "booted": booted,
+               "site": plymouth_pair(folder / "site", boats)}
+    finally:
+        for boat in boats:
+            await boat.stop()
 
 
 async def open_boats(addresses: list[str], sysids: list[int], **bridge_args) -> tuple[Bridge,
@@ -98,7 +121,7 @@ async def test_freshly_booted_boats_are_configured_start_fly_and_hold_position(f
     print(f"fresh boats: mission of 3 steps {result.wall_s:.1f} s wall at {SPEEDUP:g}x, "
           f"boot to first step {ready_wall_s:.1f} s wall ({ready_wall_s * SPEEDUP:.0f} s sim)")
     # afterwards: armed, in LOITER, and staying put (HOLD drifts ~0.2 m/s on ArduPilot)
-    bridge, boats = await open_boats([b.serial(1) for b in fleet["boats"]], sysids(fleet))
+    bridge, boats = await open_boats([radio(b) for b in fleet["boats"]], sysids(fleet))
     try:
         await asyncio.sleep(1.0)
         start = [(b.state.lat, b.state.lon) for b in boats]
@@ -112,7 +135,7 @@ async def test_freshly_booted_boats_are_configured_start_fly_and_hold_position(f
 
 async def test_a_second_ground_station_reads_back_the_parameters_and_the_fence(fleet):
     site = fleet["site"]
-    bridge, boats = await open_boats([b.serial(2) for b in fleet["boats"]], sysids(fleet))
+    bridge, boats = await open_boats([second_station(b) for b in fleet["boats"]], sysids(fleet))
     try:
         for v, boat in zip(site.vehicles, boats, strict=True):
             assert (await boat.get_param("FENCE_TYPE")).value == 4.0
@@ -135,7 +158,7 @@ async def test_warm_boats_fly_again_and_the_parameters_are_restored(fleet):
     config["autopilot"] = {"restore_params": True}
     site.path.write_text(yaml.safe_dump(config))
     site = load_site(site.path)
-    bridge, boats = await open_boats([b.serial(1) for b in fleet["boats"]], sysids(fleet))
+    bridge, boats = await open_boats([radio(b) for b in fleet["boats"]], sysids(fleet))
     try:
         for boat in boats:
             await boat.set_param("WP_SPEED", 4.0)
@@ -147,7 +170,7 @@ async def test_warm_boats_fly_again_and_the_parameters_are_restored(fleet):
     assert result.reason == "completed" and result.steps == 2
     log = read_log(fleet["folder"] / "run2" / "mission.jsonl")
     assert {r["event"] for r in log.autopilot} == {"configured", "restored"}
-    bridge, boats = await open_boats([b.serial(2) for b in fleet["boats"]], sysids(fleet))
+    bridge, boats = await open_boats([second_station(b) for b in fleet["boats"]], sysids(fleet))
     try:
         for boat in boats:
             assert boat.state.armed  # warm boats were not disarmed and re-armed
@@ -175,7 +198,7 @@ async def speeds_until_reached(boat: Vehicle, lat: float, lon: float, radius: fl
 
 async def test_goto_arrives_within_the_radius_at_the_sites_speed(fleet):
     site = fleet["site"]
-    bridge, boats = await open_boats([fleet["boats"][0].serial(1)], sysids(fleet)[:1],
+    bridge, boats = await open_boats([radio(fleet["boats"][0])], sysids(fleet)[:1],
                                      area=site.water_area)
     try:
         boat = boats[0]
@@ -221,7 +244,7 @@ async def test_the_far_side_of_the_shipped_site_is_reached_inside_the_fence(flee
     """ArduPilot's default fence (FENCE_TYPE 6) stopped a boat 300 m from home; ours is the
     site's polygon only, and the fence is on."""
     site, boat_process = fleet["site"], fleet["boats"][0]
-    bridge, boats = await open_boats([boat_process.serial(1)], sysids(fleet)[:1],
+    bridge, boats = await open_boats([radio(boat_process)], sysids(fleet)[:1],
                                      area=site.water_area)
     try:
         boat = boats[0]
@@ -245,7 +268,7 @@ async def test_the_far_side_of_the_shipped_site_is_reached_inside_the_fence(flee
 
 async def test_rtl_goes_to_the_autopilots_home_not_the_first_position_heard(fleet):
     site = fleet["site"]
-    bridge, boats = await open_boats([fleet["boats"][0].serial(1)], sysids(fleet)[:1])
+    bridge, boats = await open_boats([radio(fleet["boats"][0])], sysids(fleet)[:1])
     try:
         boat = boats[0]
         await boat.wait_for(lambda s: s.has_position, 5, "a position")
@@ -264,7 +287,7 @@ async def test_rtl_goes_to_the_autopilots_home_not_the_first_position_heard(flee
 
 async def test_link_loss_by_sigstop_is_seen_and_recovered(fleet):
     process = fleet["boats"][1]
-    bridge, boats = await open_boats([process.serial(1)], [process.sysid])
+    bridge, boats = await open_boats([radio(process)], [process.sysid])
     try:
         boat = boats[0]
         lost_at = found_at = None
@@ -282,7 +305,7 @@ async def test_link_loss_by_sigstop_is_seen_and_recovered(fleet):
         try:
             await boat.wait_link(lost=True, timeout=LOST_AFTER_S + 5)
         finally:
-            process.resume()
+            process.unpause()
         resumed = time.monotonic()
         await boat.wait_link(lost=False, timeout=10)
         print(f"SIGSTOP: lost after {lost_at - stopped:.1f} s, found {found_at - resumed:.1f} s "
@@ -298,12 +321,12 @@ async def test_signing_on_the_real_autopilot_ignores_a_strangers_unsigned_comman
     channel 0, which ArduPilot trusts as USB) sends unsigned commands that do nothing."""
     process = fleet["boats"][1]
     key = secrets.token_bytes(32)
-    bridge, boats = await open_boats([process.serial(1)], [process.sysid],
+    bridge, boats = await open_boats([radio(process)], [process.sysid],
                                      signing={process.sysid: key}, require_signing=False)
     try:
         boat = boats[0]
         await boat.disarm()  # ArduPilot sets up signing only while disarmed
-        stranger = mavutil.mavlink_connection(process.serial(2), source_system=200)
+        stranger = mavutil.mavlink_connection(second_station(process), source_system=200)
         try:
             stranger.wait_heartbeat(timeout=5)
             # before signing, the stranger's harmless unsigned request is answered
