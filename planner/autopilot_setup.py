@@ -59,7 +59,12 @@ class ParamChange:
     now: float
 
     def record(self) -> dict[str, float]:
-        return {"was": self.was, "now": self.now}
+        """For the log: float32 parameters to the 7 digits they hold (0.8, not 0.800000012)."""
+        return {"was": _digits(self.was), "now": _digits(self.now)}
+
+
+def _digits(value: float) -> float:
+    return float(f"{value:.7g}")
 
 
 def waypoint_radius_m(arrival_radius_m: float) -> float:

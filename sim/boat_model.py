@@ -1,9 +1,12 @@
 """A simple motorboat in WGS84: turn-rate and acceleration limited, heading to one target.
 
 Enough of an ArduPilot Rover boat for a ground station to see the difference between "going",
-"arrived" and "holding": it turns toward its target at a limited rate, cruises, slows down to
-stop inside the acceptance radius and then holds there. Positions are degrees; motion is
-integrated on a local flat-earth tangent plane, which is exact enough over a harbour.
+"arrived", "holding" and "gliding": powered, it turns toward its target at a limited rate,
+cruises, slows down to stop on it (reached once inside the acceptance radius) and holds there;
+unpowered (HOLD, disarmed) it only glides on against quadratic water drag, as ArduPilot's SITL
+motorboat does (from 3 m/s: ~6.5 m in 5 s, ~11.5 m in 20 s, ~14 m in 40 s, ~0.1 m/s by then).
+A ``speed_cap`` lets the autopilot slow the boat down (fence avoidance). Positions are degrees;
+motion is integrated on a local flat-earth tangent plane, which is exact enough over a harbour.
 
 No I/O here; :mod:`sim.sitl_boat` wraps it in MAVLink.
 """
@@ -11,21 +14,27 @@ No I/O here; :mod:`sim.sitl_boat` wraps it in MAVLink.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 EARTH_RADIUS_M = 6_371_008.8
 _MAX_SUBSTEP_S = 0.1  # long steps (high speed-up) are split so turning stays smooth
+_GLIDE_STOP_M_S = 0.01  # below this a gliding boat is at rest
+
+SpeedCap = Callable[[float, float, float], float]
+"""(lat, lon, heading_deg) -> the highest speed the autopilot allows there, m/s."""
 
 
 @dataclass(frozen=True)
 class BoatParams:
-    """Performance of the simulated boat."""
+    """Performance of the simulated boat (speed and acceptance radius are only where it
+    starts: the autopilot changes them, e.g. from WP_SPEED and WP_RADIUS)."""
 
     cruise_speed_m_s: float = 2.0
     turn_rate_deg_s: float = 45.0
-    accel_m_s2: float = 0.8
+    accel_m_s2: float = 1.0  # ArduPilot's ATC_ACCEL_MAX; SITL's motorboat reaches it
     acceptance_radius_m: float = 2.0
+    glide_drag_per_m: float = 0.23  # unpowered: dv/dt = -k v^2 (fitted to SITL's motorboat)
 
 
 def offset_m(lat: float, lon: float, to_lat: float, to_lon: float) -> tuple[float, float]:
@@ -55,6 +64,38 @@ def point_in_polygon(lat: float, lon: float, polygon: Sequence[tuple[float, floa
     return inside
 
 
+def ray_to_circle_m(north: float, east: float, heading_deg: float, radius_m: float) -> float:
+    """Metres along ``heading_deg`` from (north, east) to where the ray leaves the circle of
+    ``radius_m`` around (0, 0); 0 when already outside it."""
+    h = math.radians(heading_deg)
+    un, ue = math.cos(h), math.sin(h)
+    b = north * un + east * ue
+    c = north * north + east * east - radius_m * radius_m
+    if c >= 0:
+        return 0.0
+    return -b + math.sqrt(b * b - c)
+
+
+def ray_to_polygon_m(lat: float, lon: float, heading_deg: float,
+                     polygon: Sequence[tuple[float, float]]) -> float:
+    """Metres along ``heading_deg`` from (lat, lon) to the first edge of ``polygon`` it
+    crosses (inf when it crosses none)."""
+    h = math.radians(heading_deg)
+    un, ue = math.cos(h), math.sin(h)
+    points = [offset_m(lat, lon, *vertex) for vertex in polygon]
+    nearest = math.inf
+    for (n1, e1), (n2, e2) in zip(points, points[1:] + points[:1], strict=True):
+        dn, de = n2 - n1, e2 - e1
+        denominator = un * de - ue * dn
+        if abs(denominator) < 1e-12:
+            continue  # parallel to the edge
+        t = (n1 * de - e1 * dn) / denominator  # along the ray
+        s = (n1 * ue - e1 * un) / denominator  # along the edge, 0..1 inside it
+        if t >= 0 and 0 <= s <= 1:
+            nearest = min(nearest, t)
+    return nearest
+
+
 class BoatModel:
     """Kinematic boat: ``set_target`` then ``step(dt)``; it stops and holds when it arrives."""
 
@@ -66,6 +107,7 @@ class BoatModel:
         self.heading_deg = heading_deg % 360.0
         self.speed_m_s = 0.0
         self.cruise_speed_m_s = self.params.cruise_speed_m_s
+        self.acceptance_radius_m = self.params.acceptance_radius_m
         self.target: tuple[float, float] | None = None
         self.odometer_m = 0.0
 
@@ -88,29 +130,35 @@ class BoatModel:
         h = math.radians(self.heading_deg)
         return self.speed_m_s * math.cos(h), self.speed_m_s * math.sin(h)
 
-    def step(self, dt: float, powered: bool = True) -> bool:
+    def step(self, dt: float, powered: bool = True, speed_cap: SpeedCap | None = None) -> bool:
         """Advance ``dt`` seconds; return True on the step the target is reached.
 
-        ``powered=False`` (disarmed) only lets the boat coast to a stop.
+        ``powered=False`` (HOLD, disarmed) only lets the boat glide on against the drag.
+        ``speed_cap`` bounds the powered speed where the autopilot wants it slower.
         """
         reached = False
         while dt > 1e-9:
             h = min(dt, _MAX_SUBSTEP_S)
-            reached |= self._substep(h, powered)
+            reached |= self._substep(h, powered, speed_cap)
             dt -= h
         return reached
 
-    def _substep(self, dt: float, powered: bool) -> bool:
+    def _substep(self, dt: float, powered: bool, speed_cap: SpeedCap | None) -> bool:
         reached = False
         want_speed = 0.0
-        if powered and self.target is not None:
-            distance = self.distance_to(*self.target)
-            if distance <= self.params.acceptance_radius_m:
-                self.target = None
-                reached = True
-            else:
-                want_speed = self._steer(dt, distance)
-        self._accelerate(dt, want_speed)
+        if not powered:
+            self._glide(dt)
+        else:
+            if self.target is not None:
+                distance = self.distance_to(*self.target)
+                if distance <= self.acceptance_radius_m:
+                    self.target = None
+                    reached = True
+                else:
+                    want_speed = self._steer(dt, distance)
+            if speed_cap is not None:
+                want_speed = min(want_speed, speed_cap(self.lat, self.lon, self.heading_deg))
+            self._accelerate(dt, want_speed)
         north, east = self.velocity_ne
         self.lat, self.lon = moved(self.lat, self.lon, north * dt, east * dt)
         self.odometer_m += self.speed_m_s * dt
@@ -122,12 +170,18 @@ class BoatModel:
         error = (bearing - self.heading_deg + 180.0) % 360.0 - 180.0
         turn = max(-self.params.turn_rate_deg_s * dt, min(self.params.turn_rate_deg_s * dt, error))
         self.heading_deg = (self.heading_deg + turn) % 360.0
-        # Slow for sharp turns and for the final approach, so the boat stops inside the radius.
+        # Slow for sharp turns and for the final approach, aiming to stop on the target: once
+        # inside the radius the boat brakes and comes to rest about there (as a Rover boat
+        # does, holding its destination).
         alignment = max(0.0, math.cos(math.radians(error)))
-        stopping = math.sqrt(2 * self.params.accel_m_s2 * max(0.0, distance - 0.5 *
-                                                               self.params.acceptance_radius_m))
+        stopping = math.sqrt(2 * self.params.accel_m_s2 * distance)
         return min(self.cruise_speed_m_s * max(alignment, 0.2), stopping)
 
     def _accelerate(self, dt: float, want: float) -> None:
         dv = self.params.accel_m_s2 * dt
         self.speed_m_s = max(0.0, min(self.speed_m_s + dv, max(want, self.speed_m_s - dv)))
+
+    def _glide(self, dt: float) -> None:
+        v = self.speed_m_s
+        v = v / (1.0 + self.params.glide_drag_per_m * v * dt)  # exact for dv/dt = -k v^2
+        self.speed_m_s = v if v >= _GLIDE_STOP_M_S else 0.0

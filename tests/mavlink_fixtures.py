@@ -25,6 +25,8 @@ from sim.sitl_boat import SitlBoat
 HOME = (43.46280, -3.80490)
 SPEEDUP = 20.0  # simulated seconds per wall second
 FIX_DELAY_S = 20.0  # simulated seconds to a GPS fix: 1 s of wall time at SPEEDUP
+EKF_DELAY_S = 0.0  # position estimate at the fix (ArduPilot: ~18 s later; tests/test_mission.py
+# and the parity test cover that start-up; these bridge tests start from a ready boat)
 PARAMS = BoatParams(cruise_speed_m_s=3.0, turn_rate_deg_s=60.0, accel_m_s2=1.0,
                     acceptance_radius_m=2.0)
 
@@ -73,7 +75,7 @@ async def boats_fixture() -> AsyncIterator[BoatFactory]:
 
     async def make(sysid: int = 1, **kwargs) -> SitlBoat:
         options = {"home": HOME, "speedup": SPEEDUP, "gps_fix_delay_s": FIX_DELAY_S,
-                   "params": PARAMS}
+                   "ekf_gps_delay_s": EKF_DELAY_S, "params": PARAMS}
         options.update(kwargs)
         boat = SitlBoat(sysid, **options)
         await boat.start()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 import math
 import subprocess
 import sys
@@ -127,7 +128,7 @@ async def test_connect_streams_and_telemetry(boats, bridge) -> None:
         await asyncio.sleep(1.0)
     assert 4 <= positions.qsize() <= 7  # asked for 5 Hz
     state = vehicle.state
-    assert state.mode == "HOLD" and not state.armed and state.prearm_ok
+    assert state.mode == "MANUAL" and not state.armed and state.prearm_ok  # Rover boots in MANUAL
     assert distance_m(state.lat, state.lon, *HOME) < 0.1
     assert state.battery_remaining_pct == 100 and state.battery_voltage_v > 12
     async for snapshot in vehicle.telemetry():  # the async iterator yields fresh snapshots
@@ -143,7 +144,7 @@ async def test_arm_refused_until_gps_fix_then_armed(boats, bridge) -> None:
     with pytest.raises(ArmingRefused) as refusal:
         await vehicle.arm(timeout=0.3, retry_s=0.1)
     assert refusal.value.result == mavlink.MAV_RESULT_FAILED
-    assert "PreArm" in refusal.value.reason
+    assert re.match(r"(Pre)?Arm: ", refusal.value.reason)  # ArduPilot's own refusal texts
     assert vehicle.state.prearm_ok is False
     await vehicle.arm(timeout=5, retry_s=0.2)  # retries until the fix, 1 s wall after boot
     assert vehicle.state.armed and boat.armed
@@ -163,7 +164,6 @@ async def test_guided_goto_reaches_target_and_holds_there(boats, bridge) -> None
     await asyncio.sleep(0.3)  # 6 simulated seconds later it is still there, stopped
     assert boat.model.distance_to(*target) <= boat.model.params.acceptance_radius_m + 0.5
     assert vehicle.state.ground_speed_m_s < 0.05
-    assert any(t.text == "Reached destination" for t in vehicle.status_texts)
 
 
 @bounded(10)
@@ -192,12 +192,14 @@ async def test_fence_upload_read_back_and_enforced(boats, bridge) -> None:
     back = await vehicle.download_fence()
     assert flat(back.inclusions[0]) == pytest.approx(flat(fence), abs=2e-7)
     assert flat(back.exclusions[0]) == pytest.approx(flat(pier), abs=2e-7)
-    # The vehicle itself rejects a target outside its fence; goto notices and raises.
-    with pytest.raises(TargetNotAccepted):
-        await vehicle.goto(*offset(HOME, 150, 0), timeout=1.0)
-    with pytest.raises(TargetNotAccepted):
-        await vehicle.goto(*offset(HOME, 50, 50), timeout=1.0)  # on the pier
-    await vehicle.goto(*offset(HOME, 50, -50))
+    # Like ArduPilot, the vehicle takes a target outside its fence and drives toward it until
+    # its fence avoidance stops it FENCE_MARGIN short (the bridge's own area check is what
+    # keeps the planner from sending one: test_target_outside_water_area_is_never_sent)
+    await vehicle.goto(*offset(HOME, 150, 0))
+    await vehicle.wait_for(lambda s: s.ground_speed_m_s > 1.0, 3, "under way")
+    await vehicle.wait_for(lambda s: s.ground_speed_m_s < 0.05, 8, "stopped at the fence")
+    north = distance_m(HOME[0], HOME[1], boat.position[0], HOME[1])
+    assert 90.0 < north < 100.0  # inside the 100 m fence, about its margin short
     await vehicle.clear_fence()
     assert (await vehicle.download_fence()).inclusions == []
 

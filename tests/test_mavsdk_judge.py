@@ -94,7 +94,7 @@ async def test_mavsdk_discovers_boat_reads_telemetry_arms_and_moves_it(boats, ma
                                    lambda p: p.latitude_deg != 0.0, timeout=4)
     assert position.latitude_deg == pytest.approx(boat.position[0], abs=1e-6)
     assert position.longitude_deg == pytest.approx(boat.position[1], abs=1e-6)
-    assert await first(telemetry.subscribe_flight_mode()) == FlightMode.HOLD
+    assert await first(telemetry.subscribe_flight_mode()) == FlightMode.MANUAL  # as Rover boots
     assert await first(telemetry.subscribe_armed()) is False
     battery = await first(telemetry.subscribe_battery())
     assert battery.remaining_percent == pytest.approx(100.0, abs=1.0)
