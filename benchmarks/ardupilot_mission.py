@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import statistics
 import sys
 import tempfile
@@ -23,10 +24,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bridge import distance_m  # noqa: E402
-from planner.mission_log import read_log  # noqa: E402
-from planner.simulate import SimOptions, simulate  # noqa: E402
-from planner.site import default_site_path, load_site  # noqa: E402
+from bridge import distance_m
+from planner.mission_log import read_log
+from planner.simulate import SimOptions, simulate
+from planner.site import default_site_path, load_site
 
 DEFAULT_ARDUROVER = ROOT.parent / "shared" / "sitl" / "ardurover"
 
@@ -47,7 +48,7 @@ async def one_run(autopilot: str, args: argparse.Namespace, out: Path) -> dict[s
     started = time.time()
     report = await simulate(site, options)
     planned = [s["planned"] for s in read_log(out / "mission.jsonl").steps]
-    step_wall = statistics.median(b - a for a, b in zip(planned, planned[1:], strict=False))
+    step_wall = statistics.median(b - a for a, b in itertools.pairwise(planned))
     return {"wall_s": report.wall_s, "to_first_step_s": planned[0] - started,
             "steps": report.steps, "ptc": report.ptc, "step_sim_s": step_wall * args.speedup,
             "farthest_m": farthest_m(out / "mission.jsonl"), "reason": report.reason}

@@ -68,7 +68,7 @@ def decode(raw: float, param_type: int, bytewise: bool) -> float:
 def encode(value: float, param_type: int, bytewise: bool) -> float:
     """The float to put in PARAM_SET for ``value`` of ``param_type``."""
     if param_type in _INT_TYPES:
-        number = int(round(value))
+        number = round(value)
         if bytewise:
             fmt = _INT_TYPES[param_type]
             packed = struct.pack(fmt, number).ljust(4, b"\0")
@@ -82,7 +82,7 @@ def same_value(a: float, b: float, param_type: int) -> bool:
     if not (math.isfinite(a) and math.isfinite(b)):
         return False  # a NaN read-back is no confirmation (PX4's bytewise ints are decoded first)
     if param_type in _INT_TYPES:
-        return int(round(a)) == int(round(b))
+        return round(a) == round(b)
     return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6)
 
 

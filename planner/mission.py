@@ -372,7 +372,7 @@ class Mission:
     async def _restore_quietly(self, boat: Vehicle) -> None:
         try:
             await asyncio.wait_for(self._restore_autopilot(boat), 10.0)
-        except (BridgeError, asyncio.TimeoutError) as exc:
+        except (TimeoutError, BridgeError) as exc:
             log.warning("system %d: parameters not restored: %s", boat.sysid, _describe(exc))
 
     # -- messages and log --------------------------------------------------------------------------

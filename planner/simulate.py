@@ -33,7 +33,7 @@ from .bus import BusConfig, DetectionPublisher, ZenohBus, open_session
 from .bus_security import BusCredentials, BusSecurity, generate_credentials
 from .core import PlannerCore
 from .mission import Mission, MissionOptions, MissionResult
-from .mission_state import MissionState, open_run_log
+from .mission_state import MissionState, MissionStateError, open_run_log
 from .site import Site
 from .site_policy import site_policy
 
@@ -220,7 +220,8 @@ class SimulatedFleet:
         """The simulated world for the mission state: trash, camera noise stream, boats."""
         world = {f"world.{k}": v for k, v in self.world.snapshot().items()}
         return {**world, "camera_rng": np.array(json.dumps(self.rng.bit_generator.state)),
-                "boat_positions": np.array([b.position for b in self.boats], float)}
+                "boat_positions": np.array([b.position for b in self.boats], float),
+                "autopilot": np.array(self.options.autopilot)}
 
     def _restore(self, saved: dict[str, np.ndarray]) -> None:
         self.world.restore({k.removeprefix("world."): v for k, v in saved.items()
@@ -270,6 +271,8 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     state = MissionState.load(out) if options.resume else None
+    if state is not None:
+        _check_same_autopilot(state, options.autopilot)
     policy = policy or site_policy(site, seed=options.seed)
     credentials = _mission_credentials(out, site, options) if options.secure else None
     key = _mission_signing_key(out) if options.secure else None
@@ -301,6 +304,15 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
             _drop_empty_log(out)
         raise
     return _report(site, policy, core, fleet, result, out, time.monotonic() - start)
+
+
+def _check_same_autopilot(state: MissionState, autopilot: str) -> None:
+    """A run goes on with the autopilots it started with (the boats' log, positions and
+    timing belong to them): MissionStateError naming the flag otherwise."""
+    saved = str(state.extras["autopilot"]) if "autopilot" in state.extras else "mock"
+    if saved != autopilot:
+        raise MissionStateError(f"this run flew {saved} boats: resume it with --autopilot "
+                                f"{saved} (not {autopilot})")
 
 
 def _drop_empty_log(out: Path) -> None:

@@ -43,6 +43,8 @@ from typing import IO, Self
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from .sitl_boat import signing_timestamp_now
+
 log = logging.getLogger(__name__)
 
 LOOPBACK = "127.0.0.1"
@@ -53,7 +55,6 @@ SERIAL_OFFSETS = (0, 2, 3)  # SERIAL0, SERIAL1, SERIAL2 (TCP, whether used or no
 MAX_INSTANCE = 500
 PARAM_FILES = ("rover.parm", "motorboat.parm")  # ArduPilot's defaults, in <binary dir>/params
 CONSOLE_LOG = "ardurover.log"
-_SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC: MAVLink signing timestamps count 10 us from it
 # ArduPilot's stream-rate groups (MAVn_*: MAV1 is SERIAL0, MAV2 SERIAL1). Left at their
 # defaults they carry ~1,300 messages per wall second per link at 50x: making, signing and
 # parsing those takes CPU that a fleet of autopilots on a small machine needs to keep its
@@ -144,11 +145,6 @@ def claim_instance(avoid: Collection[int] = ()) -> int:
 def release_instance(instance: int) -> None:
     """Give back an instance number from :func:`claim_instance`."""
     _claimed.discard(instance)
-
-
-def signing_timestamp_now() -> int:
-    """The wall clock as a MAVLink signing timestamp (10 us units since 2015-01-01)."""
-    return int((time.time() - _SIGNING_EPOCH) * 100_000)
 
 
 def signed_with(key: bytes, frame: bytes | bytearray) -> bool:

@@ -14,7 +14,7 @@ from bridge import ParamMissing, ParamNotSet
 from bridge.params import ParamValue, decode, encode, same_value
 from planner import autopilot_setup
 from planner.autopilot_setup import ardupilot_settings, polygon_only, waypoint_radius_m
-from tests.mavlink_fixtures import boats_fixture, bridge_fixture  # noqa: F401 (fixtures)
+from tests.mavlink_fixtures import boats_fixture, bridge_fixture
 
 boats = boats_fixture
 bridge = bridge_fixture

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import asyncio
-import re
 import math
+import re
 import subprocess
 import sys
 
@@ -16,7 +16,6 @@ from bridge import (
     Bridge,
     CommandRefused,
     ModeError,
-    TargetNotAccepted,
     TargetOutsideArea,
     TransportError,
     VehicleLost,

@@ -77,6 +77,13 @@ def test_sim_flies_real_ardupilot_boats_and_resumes_where_they_stopped(tmp_path,
                        (out / "planner.log").read_text())
     assert len(paces) == 4 and all(float(p) > 0.6 * SPEEDUP for p in paces), paces
 
+    # a resume on the mock boats would mix two kinds of autopilot in one log: refused
+    mock = ["sim", "--site", str(POND), "--speedup", f"{SPEEDUP:g}", "--no-progress",
+            "--steps", "12", "--resume", str(out)]
+    capsys.readouterr()
+    assert cli.main(mock) == 2
+    assert "resume it with --autopilot ardupilot" in capsys.readouterr().err
+
     # resumed: fresh autopilots boot where the stopped boats were, and fly two more steps
     saved = np.load(out / "state.npz")["extra.boat_positions"]
     assert cli.main(_sim(out, "--steps", "12", "--resume", str(out))) == 0
