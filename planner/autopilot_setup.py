@@ -33,6 +33,7 @@ ARDUPILOT_FENCE_ACTION = {"report": 0, "rtl": 1, "hold": 6}  # Rover FailsafeAct
 PX4_FENCE_ACTION = {"report": 1, "hold": 2, "rtl": 3}  # GF_ACTION
 WAYPOINT_RADIUS_SHARE = 0.7  # of the arrival radius: margin for GPS noise and overshoot
 MIN_WAYPOINT_RADIUS_M = 0.5
+SPEED_PARAMS = ("WP_SPEED", "CRUISE_SPEED")  # ArduPilot reads them on entering a mode
 
 
 @dataclass(frozen=True)
@@ -84,7 +85,7 @@ def ardupilot_settings(speed_mps: float, arrival_radius_m: float,
         Setting(("FENCE_TYPE",), polygon_only, "polygon fence only, no circle around home"),
         Setting(("FENCE_ACTION",), ARDUPILOT_FENCE_ACTION[fence_action],
                 f"fence breach action: {fence_action}"),
-        Setting(("WP_SPEED", "CRUISE_SPEED"), speed_mps, "cruise speed: the site's speed_mps"),
+        Setting(SPEED_PARAMS, speed_mps, "cruise speed: the site's speed_mps"),
         Setting(("WP_RADIUS",), waypoint_radius_m(arrival_radius_m),
                 "waypoint radius inside the planner's arrival radius"),
     ]

@@ -134,7 +134,9 @@ class Mission:
 
         async def one(boat: Vehicle) -> None:
             deadline = asyncio.get_running_loop().time() + ready_s
-            await self._configure_autopilot(boat)
+            speed_changed = await self._configure_autopilot(boat)
+            if speed_changed and boat.state.armed and boat.state.mode == "GUIDED":
+                await boat.hold()  # Rover takes a new WP_SPEED on entering GUIDED (again below)
             await boat.upload_fence(fence.inclusion_rings[0], exclusions=fence.exclusion_rings)
             if not boat.state.armed:
                 await _until_accepted(lambda: boat.set_mode("GUIDED"), deadline)
@@ -151,8 +153,9 @@ class Mission:
     def _vehicle_of(self, boat: Vehicle):
         return next(v for v in self.site.vehicles if v.sysid == boat.sysid)
 
-    async def _configure_autopilot(self, boat: Vehicle) -> None:
-        """Set (and read back) what the mission needs in ``boat``'s parameters; log them."""
+    async def _configure_autopilot(self, boat: Vehicle) -> bool:
+        """Set (and read back) what the mission needs in ``boat``'s parameters; log them.
+        Returns whether its speed changed."""
         vehicle = self._vehicle_of(boat)
         arrival_m = self.options.arrive_fraction * self.site.cell_size_m
         settings = autopilot_setup.settings_for(boat, vehicle.speed_mps, arrival_m,
@@ -163,6 +166,7 @@ class Mission:
             originals.setdefault(change.name, change.was)
         self.log.autopilot(vehicle=vehicle.id, sysid=boat.sysid, event="configured",
                            params={c.name: c.record() for c in changes})
+        return any(c.name in autopilot_setup.SPEED_PARAMS and c.was != c.now for c in changes)
 
     async def _restore_autopilot(self, boat: Vehicle) -> None:
         """Put back the parameters the mission changed (the site's ``restore_params``)."""

@@ -7,6 +7,8 @@ one is in tests/test_ardupilot_sitl.py).
 
 from __future__ import annotations
 
+import asyncio
+
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -91,3 +93,42 @@ async def test_a_missing_parameter_and_a_refused_value_say_which(boats, bridge) 
     # an int8 cannot hold 300: the autopilot keeps another value, and the read-back says so
     with pytest.raises(ParamNotSet, match="FENCE_TYPE"):
         await boat.set_param("FENCE_TYPE", 300, current)
+
+
+async def test_a_warm_boat_in_guided_sails_at_the_sites_speed_after_the_mission_sets_it(
+        tmp_path) -> None:
+    """Rover reads WP_SPEED on entering GUIDED: a boat left armed in GUIDED at another speed
+    (a planner killed, a person's setting) is taken out of GUIDED and back in."""
+    from bridge import Bridge
+    from planner.field_run import run_mission
+    from planner.site import load_site
+    from tests.mavlink_fixtures import ready_boat
+    from tests.test_mission import POND, SPEEDUP, listening_on_free_ports, start_site_boats
+
+    site = listening_on_free_ports(load_site(POND))
+    boats = await start_site_boats(site, ekf_gps_delay_s=0.0)  # armed GUIDED at the fix
+    try:
+        async with Bridge() as bridge:
+            for boat in boats:
+                vehicle = await ready_boat(bridge, boat, "GUIDED")
+                await vehicle.set_param("WP_SPEED", 4.0)
+        assert all(b.mode == "GUIDED" and b.model.cruise_speed_m_s == 5.0 for b in boats)
+        fastest = [0.0] * len(boats)
+
+        async def watch() -> None:  # the speeds while the mission flies (it ends in LOITER,
+            while True:             # which reads WP_SPEED again)
+                for i, boat in enumerate(boats):
+                    fastest[i] = max(fastest[i], boat.model.speed_m_s)
+                await asyncio.sleep(0.005)
+
+        watcher = asyncio.create_task(watch())
+        async with asyncio.timeout(60):
+            result = await run_mission(site, tmp_path / "run", steps=2, speedup=SPEEDUP)
+        watcher.cancel()
+        assert result.reason == "completed"
+        for boat, v, top in zip(boats, site.vehicles, fastest, strict=True):
+            assert boat.parameters["WP_SPEED"] == pytest.approx(v.speed_mps)
+            assert 0.5 * v.speed_mps < top <= v.speed_mps + 0.05, (v.id, top)
+    finally:
+        for boat in boats:
+            await boat.stop()
