@@ -36,7 +36,7 @@ DEFAULT_MAP = Path(__file__).resolve().parents[2] / "shared" / "anchor_maps" / "
 
 
 class PaperNet(nn.Module):
-    """The authors' architecture as SPEC.md describes it (full 6 x 62 x 46 input)."""
+    """The authors' architecture as docs/world.md describes it (full 6 x 62 x 46 input)."""
 
     def __init__(self) -> None:
         super().__init__()

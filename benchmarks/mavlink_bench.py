@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bridge import Bridge, StreamRates
 from bridge.link import encode, make_codec
-from sim.sitl_boat import SitlBoat
+from sim.sitl.boat import SitlBoat
 
 HOME = (43.4628, -3.8049)
 POSITION_HZ = 5.0

@@ -38,7 +38,7 @@ from typing import Any
 import zenoh
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from planner.bus import BusConfig, open_session
+from planner.bus_client import BusConfig, open_session
 from planner.mission_log import read_log
 from planner.simulate import SimOptions, simulate
 from planner.site import load_site

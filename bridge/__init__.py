@@ -5,34 +5,62 @@ Public API: :class:`Bridge` (links, routing by system id, heartbeat, link-loss w
 snapshots, the :mod:`bridge.errors` exceptions, the mission protocol types, and MAVLink 2
 signing (:mod:`bridge.signing`: key files, the signature rules). What the bridge lets in is
 range-checked by :mod:`bridge.edge`.
+
+The names below load their module (and with it pymavlink) on first use, so that importing a
+submodule that needs no MAVLink (:mod:`bridge.reject_log`, used by the Zenoh bus client) stays
+light; ``from bridge import Bridge`` works as before.
 """
 
-from .bridge import LOST_AFTER_S, Bridge, VehicleEvent
-from .errors import (
-    ArmingRefused,
-    BackgroundTaskFailed,
-    BridgeError,
-    BridgeTimeout,
-    CommandRefused,
-    CommandTimeout,
-    MissionTransferError,
-    ModeError,
-    ParamMissing,
-    ParamNotSet,
-    TargetNotAccepted,
-    TargetOutsideArea,
-    TransportError,
-    VehicleLost,
-    VehicleNotFound,
-    WrongMode,
-)
-from .link import Link
-from .mission_protocol import Fence, MissionItem
-from .params import ParamValue
-from .signing import SigningPolicy, generate_signing_key, load_signing_key, passphrase_key
-from .telemetry import Telemetry, distance_m
-from .transport import Address, parse_address
-from .vehicle import Area, StatusText, StreamRates, Vehicle
+from importlib import import_module
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .bridge import LOST_AFTER_S, Bridge, VehicleEvent
+    from .errors import (
+        ArmingRefused,
+        BackgroundTaskFailed,
+        BridgeError,
+        BridgeTimeout,
+        CommandRefused,
+        CommandTimeout,
+        MissionTransferError,
+        ModeError,
+        ParamMissing,
+        ParamNotSet,
+        TargetNotAccepted,
+        TargetOutsideArea,
+        TransportError,
+        VehicleLost,
+        VehicleNotFound,
+        WrongMode,
+    )
+    from .link import Link
+    from .mission_protocol import Fence, MissionItem
+    from .params import ParamValue
+    from .signing import SigningPolicy, generate_signing_key, load_signing_key, passphrase_key
+    from .telemetry import Telemetry, distance_m
+    from .transport import Address, parse_address
+    from .vehicle import Area, StatusText, StreamRates, Vehicle
+
+_MODULE_OF = {
+    name: module
+    for module, names in {
+        "bridge": ("LOST_AFTER_S", "Bridge", "VehicleEvent"),
+        "errors": ("ArmingRefused", "BackgroundTaskFailed", "BridgeError", "BridgeTimeout",
+                   "CommandRefused", "CommandTimeout", "MissionTransferError", "ModeError",
+                   "ParamMissing", "ParamNotSet", "TargetNotAccepted", "TargetOutsideArea",
+                   "TransportError", "VehicleLost", "VehicleNotFound", "WrongMode"),
+        "link": ("Link",),
+        "mission_protocol": ("Fence", "MissionItem"),
+        "params": ("ParamValue",),
+        "signing": ("SigningPolicy", "generate_signing_key", "load_signing_key",
+                    "passphrase_key"),
+        "telemetry": ("Telemetry", "distance_m"),
+        "transport": ("Address", "parse_address"),
+        "vehicle": ("Area", "StatusText", "StreamRates", "Vehicle"),
+    }.items()
+    for name in names
+}
 
 __all__ = [
     "LOST_AFTER_S", "Address", "Area", "ArmingRefused", "BackgroundTaskFailed", "Bridge",
@@ -43,3 +71,17 @@ __all__ = [
     "Vehicle", "VehicleEvent", "VehicleLost", "VehicleNotFound", "WrongMode", "distance_m",
     "generate_signing_key", "load_signing_key", "parse_address", "passphrase_key",
 ]
+
+
+def __getattr__(name: str) -> object:
+    """Import a public name's module on first use (PEP 562)."""
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

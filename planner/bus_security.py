@@ -23,8 +23,8 @@ Typical use::
     boat = BusConfig(mode="client", connect=["tcp/127.0.0.1:7447"], site="harbour",
                      security=BusSecurity.for_role(creds, "boat", vehicle="scout-1"))
 
-:func:`planner.bus.zenoh_config` calls :func:`apply_security`, which reads and checks the
-files before zenoh is opened.
+:func:`planner.bus_client.zenoh_config` calls :func:`apply_security`, which reads and checks
+the files before zenoh is opened.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ from planner.site_schema import KeyPrefix, Name
 if TYPE_CHECKING:
     import zenoh
 
-    from planner.bus import BusConfig
+    from planner.bus_client import BusConfig
 
 log = logging.getLogger(__name__)
 
@@ -457,7 +457,7 @@ def acl_config(prefix: str, vehicle_ids: Sequence[str], *,
 
 # -- sessions -----------------------------------------------------------------------------------
 class BusSecurity(BaseModel):
-    """The security part of a :class:`planner.bus.BusConfig`: who this node is.
+    """The security part of a :class:`planner.bus_client.BusConfig`: who this node is.
 
     ``user_file`` is this node's :class:`UserCredentials` file. A planner that listens (mode
     ``router`` or ``peer``) also needs ``mission_file``, the :class:`BusCredentials` index,

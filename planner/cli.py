@@ -89,7 +89,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 # -- shared argument helpers ------------------------------------------------------------------
 def add_world_arguments(parser: argparse.ArgumentParser) -> None:
     """--preset, --scout-radius and --set KEY=VALUE: every WorldConfig value is settable."""
-    parser.add_argument("--preset", default="paper", help="world parameter set (default: paper)")
+    parser.add_argument(
+        "--preset",
+        default="paper",
+        help="world parameter set: paper (default; docs/world.md), paper_text (scout radius 6) or "
+        "authors_code (the authors' code's reset rule: launch discs not marked covered)",
+    )
     parser.add_argument(
         "--scout-radius", type=float, help="scout vision radius in cells (paper preset: 4)"
     )
@@ -372,36 +377,78 @@ def parse_duration(text: str) -> float:
 
 
 def _train_arguments(parser: argparse.ArgumentParser) -> None:
-    from policies.dddql.features import SCALAR_SETS
-    from policies.dddql.train import VARIANTS, TrainConfig
+    """Generated from TrainConfig's fields (their flags and help texts), plus --resume and
+    the world options."""
+    from policies.dddql.train import TrainConfig
 
-    defaults = TrainConfig(map="")
-    parser.add_argument("--map", required=True, help="0/1 CSV map (1 = water), YAML sidecar")
-    parser.add_argument("--variant", choices=VARIANTS, default=defaults.variant)
-    parser.add_argument("--budget", default="2h", help="wall-clock budget, e.g. 2h or 45m (2h)")
-    parser.add_argument("--max-env-steps", type=int, default=0, help="step budget (0: none)")
-    parser.add_argument("--out", required=True, help="run folder (log, checkpoints, curves)")
+    config_arguments(parser, TrainConfig, required=("map", "out"), skip=("world",))
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--envs", type=int, default=defaults.n_envs, help="episodes stepped at once")
-    parser.add_argument("--buffer", type=int, default=defaults.buffer, help="replay size per team")
-    parser.add_argument("--threads", type=int, default=defaults.threads, help="torch CPU threads")
-    parser.add_argument("--eval-every", default="5m", help="validation interval (5m)")
-    parser.add_argument("--eval-episodes", type=int, default=defaults.eval_episodes,
-                        help=f"validation episodes per evaluation ({defaults.eval_episodes})")
-    parser.add_argument("--lr", type=float, default=defaults.lr, help=f"learning rate ({defaults.lr:g})")
-    parser.add_argument("--lr-end", type=float, default=None,
-                        help="learning rate at the end of the budget (default: --lr, constant)")
-    parser.add_argument("--n-step", type=int, default=defaults.n_step,
-                        help=f"steps summed per stored return ({defaults.n_step})")
-    parser.add_argument("--lr-decay-start", type=float, default=defaults.lr_decay_start,
-                        help="fraction of the budget where the linear lr decay starts (0)")
-    parser.add_argument("--scalar-set", choices=sorted(SCALAR_SETS), default=defaults.scalar_set,
-                        help="network scalars: base (4), move-hints (+ d(p) now and per move), path-hints (the same on "
-                             "sailing distance) or explore-hints (path hints + sailing distance to uncovered water)")
-    parser.add_argument("--no-replay-save", action="store_true",
-                        help="do not write the replay with checkpoints (resume refills it)")
     add_world_arguments(parser)
+
+
+def config_arguments(parser: argparse.ArgumentParser, config: type, *,
+                     required: Sequence[str] = (), skip: Sequence[str] = ()) -> None:
+    """One option per field of the dataclass ``config`` (see ``policies.dddql.train.knob``:
+    its metadata holds the flag, help, kind and choices); the defaults are the field's."""
+    import dataclasses
+
+    for f in dataclasses.fields(config):
+        if f.name in skip:
+            continue
+        meta, flag = f.metadata, _flag(f)
+        kind = meta.get("kind")
+        if kind == "negate":
+            parser.add_argument(flag, dest=f.name, action="store_false", help=meta["help"])
+            continue
+        shown = "" if f.default in (None, "") else f" ({_shown(f.default, kind)})"
+        parser.add_argument(flag, dest=f.name, required=f.name in required,
+                            metavar=None if meta.get("choices") else
+                            flag.removeprefix("--").upper().replace("-", "_"),
+                            type=_parser_for(f, kind), choices=meta.get("choices"),
+                            default=None if f.name in required else f.default,
+                            help=meta.get("help", "") + ("" if f.name in required else shown))
+
+
+def config_from_arguments(config: type, args: argparse.Namespace, **fixed: Any) -> Any:
+    """The dataclass ``config`` built from the options :func:`config_arguments` declared
+    (``fixed`` fields come from elsewhere); CliError names a value it refuses."""
+    import dataclasses
+
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(config)
+              if f.name not in fixed and hasattr(args, f.name)}
+    try:
+        return config(**values, **fixed)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _flag(f: Any) -> str:
+    return f.metadata.get("flag") or "--" + f.name.replace("_", "-")
+
+
+def _shown(default: Any, kind: str | None) -> str:
+    if kind == "duration":
+        hours, rest = divmod(int(default), 3600)
+        return f"{hours}h" if not rest else f"{default / 60:g}m"
+    return f"{default:g}" if isinstance(default, float) else str(default)
+
+
+def _duration_argument(text: str) -> float:
+    try:
+        return parse_duration(text)
+    except CliError:  # argparse reports it with the option's name, exit 2
+        raise argparse.ArgumentTypeError(f"expects a duration like 2h, 45m, 90s or 1h30m, "
+                                         f"got '{text}'") from None
+
+
+def _parser_for(f: Any, kind: str | None) -> Callable[[str], Any]:
+    if kind == "duration":
+        return _duration_argument
+    if f.type in ("int", int):
+        return int
+    if f.type in ("float", float, "float | None"):
+        return float
+    return str
 
 
 def _run_train(args: argparse.Namespace) -> int:
@@ -412,18 +459,7 @@ def _run_train(args: argparse.Namespace) -> int:
     overrides = world.model_dump(exclude_unset=False)
     paper = type(world)()
     changed = {k: v for k, v in overrides.items() if getattr(paper, k) != v}
-    try:
-        cfg = TrainConfig(
-            map=str(args.map), variant=args.variant, out=args.out,
-            budget_seconds=parse_duration(args.budget), max_env_steps=args.max_env_steps,
-            seed=args.seed, n_envs=args.envs, buffer=args.buffer, threads=args.threads,
-            eval_every_seconds=parse_duration(args.eval_every), eval_episodes=args.eval_episodes,
-            lr=args.lr, lr_end=args.lr if args.lr_end is None else args.lr_end,
-            lr_decay_start=args.lr_decay_start, n_step=args.n_step, scalar_set=args.scalar_set,
-            save_replay=not args.no_replay_save, world=changed,
-        )
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
+    cfg = config_from_arguments(TrainConfig, args, world=changed)
     if args.resume and not (Path(args.out) / "train_state.pt").is_file():
         raise CliError(f"--resume: no train_state.pt in {args.out}")
     Trainer(grid, cfg, log=lambda line: print(line, flush=True)).run(resume=args.resume)
@@ -562,7 +598,7 @@ def _ardurover(args: argparse.Namespace) -> Path | None:
         if args.ardurover:
             raise CliError("--ardurover is for --autopilot ardupilot")
         return None
-    from sim.ardupilot_sitl import ArduPilotError, resolve_ardurover
+    from sim.sitl.ardupilot import ArduPilotError, resolve_ardurover
 
     try:
         return resolve_ardurover(args.ardurover)

@@ -6,7 +6,8 @@ from pathlib import Path
 
 from bridge import Bridge
 
-from .bus import BusConfig, ZenohBus
+from .bus import ZenohBus
+from .bus_client import BusConfig
 from .bus_security import planner_security
 from .core import PlannerCore
 from .mission import Mission, MissionOptions, MissionResult

@@ -34,7 +34,6 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Annotated, Any, ClassVar, Final, Literal, Self, get_args
 
-import numpy as np
 from annotated_types import Len
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic.fields import FieldInfo
@@ -482,13 +481,25 @@ _ONE_BRACKET_KIND = bytes.maketrans(b"{}", b"[]")  # depth does not care which k
 def _check_depth(raw: bytes, kind: str) -> None:
     """Reject nesting deeper than MAX_JSON_DEPTH before json.loads recurses into it.
 
-    Strings are dropped first (brackets in them do not nest), then everything but brackets;
-    the running sum of +1 per opening and -1 per closing bracket is the depth. All of it runs
-    in C (re, bytes.translate, numpy): a few ms for a 4 MiB payload, however it is built.
+    Strings are dropped first (brackets in them do not nest), then everything but brackets.
+    Each ``replace(b"[]", b"")`` then peels one level off (every innermost pair, and nothing
+    else): brackets that pair up and nest at most MAX_JSON_DEPTH deep are gone after that many
+    peels. Only a payload that fails this (deep or unpaired brackets) gets the running sum of
+    +1 per opening and -1 per closing bracket, whose maximum is the depth reported. All of it
+    runs in C (re, bytes.translate, bytes.replace; numpy for the sum, imported only then, so
+    that a detector or viewer importing this module does not load it): a few ms for a 4 MiB
+    payload, however it is built.
     """
     rest = _JSON_STRING.sub(b"", raw).translate(_ONE_BRACKET_KIND, _NOT_BRACKETS)
-    if not rest:
+    peeled = rest
+    for _ in range(MAX_JSON_DEPTH):
+        if not peeled:
+            return
+        peeled = peeled.replace(b"[]", b"")
+    if not peeled:
         return
+    import numpy as np  # a bad payload only (see above)
+
     depth = np.cumsum(np.frombuffer(rest, np.uint8) == ord("["), dtype=np.int64) * 2
     depth -= np.arange(1, len(rest) + 1)  # opened - closed after each bracket
     if int(depth.max()) > MAX_JSON_DEPTH:

@@ -23,13 +23,14 @@ import numpy as np
 
 from bridge import Bridge, generate_signing_key, load_signing_key
 from policies.base import Policy
-from sim.ardupilot_sitl import ArduPilotBoat, resolve_ardurover
-from sim.boat_model import BoatParams
 from sim.field_world import FieldWorld
 from sim.metrics import mse_paper, mse_plain
-from sim.sitl_boat import SitlBoat
+from sim.sitl.ardupilot import ArduPilotBoat, resolve_ardurover
+from sim.sitl.boat import SitlBoat
+from sim.sitl.boat_model import BoatParams
 
-from .bus import BusConfig, DetectionPublisher, ZenohBus, open_session
+from .bus import ZenohBus
+from .bus_client import BusConfig, DetectionPublisher, open_session
 from .bus_security import BusCredentials, BusSecurity, generate_credentials
 from .core import PlannerCore
 from .mission import Mission, MissionOptions, MissionResult

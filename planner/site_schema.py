@@ -15,6 +15,10 @@ Coordinate order, stated once for the whole file:
 
 The models are strict (no silent ``"5"`` -> ``5`` coercion) and reject unknown keys, so a typo
 is an error, not an ignored setting.
+
+The wire format (:mod:`planner.messages`) and the bus client use its small types (``Name``,
+``KeyPrefix``, ``ZenohEndpoint``), so importing this module loads pydantic only: the policies
+(and with them the sim and scipy) are imported when a policy name is first checked.
 """
 
 from __future__ import annotations
@@ -25,8 +29,6 @@ from typing import Annotated, Literal
 
 from annotated_types import Len
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
-
-from policies.registry import policy_names
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
 _MAVLINK_NET_RE = re.compile(r"^(udpin|udpout|udp|udpbcast|tcp|tcpin):([^:\s]+):(\d+)$")
@@ -154,6 +156,8 @@ def _check_policy_ref(value: str) -> str:
             "expected a policy name (letters, digits, '-', '_') or a checkpoint path ending in "
             f"{', '.join(_CHECKPOINT_SUFFIXES)}, got {value!r}"
         )
+    from policies.registry import policy_names  # the policies and the sim: only for a site
+
     if value not in policy_names():
         raise ValueError(f"expected a policy name (one of: {', '.join(policy_names())}), "
                          f"'{SHIPPED_PREFIX}<shipped checkpoint>' or a checkpoint path, got {value!r}")

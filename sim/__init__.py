@@ -1,7 +1,9 @@
 """The cleanup world: grid, trash, shared belief, observations, rewards, metrics, batched env.
 
-The core modules here do no I/O (map loading in ``grid.load_grid`` aside); the SITL-like boats
-and the field trash world live in their own modules and are never imported by the core.
+The core modules here do no I/O (map loading in ``grid.load_grid`` aside) and import no
+sockets, asyncio or MAVLink (``tests/test_layering.py`` checks). The simulated autopilots
+(MAVLink boats on loopback) live in the :mod:`sim.sitl` subpackage and the field trash world in
+:mod:`sim.field_world`; the core never imports either.
 """
 
 from .belief import SharedBelief

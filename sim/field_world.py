@@ -6,7 +6,7 @@ and lets each cleaner collect what lies under it.
 
 Frame. Items are stored as fractional (row, col) cell coordinates of the site's grid (row 0
 northmost, col 0 westmost, cell (r, c) centred on integer (r, c)); metres in the site's local
-UTM-aligned frame are cell coordinates times the cell size. So SPEC.md's trash rules apply
+UTM-aligned frame are cell coordinates times the cell size. So docs/world.md's trash rules apply
 verbatim with every distance scaled by the cell size: generation, wind and fluctuation come from
 :class:`sim.trash.TrashField` and the shore push-back is :func:`sim.trash.keep_on_water`.
 
@@ -16,12 +16,12 @@ step boundary (an eddy with a one-step correlation time). ``advance(dt)`` integr
 ``(wind + fluctuation_k) * dt / step_seconds`` piecewise over the steps it spans, with the
 clip + push-back after every piece. Hence:
 
-* ``advance(step_seconds)`` from a step boundary is exactly SPEC's ``b <- b + wind + U``;
+* ``advance(step_seconds)`` from a step boundary is exactly docs/world.md's ``b <- b + wind + U``;
 * away from the shore, the trajectory does not depend on how a span of time is chopped into
   calls (wall-clock jitter in the mission loop cannot change the world), and ``advance(n*step)``
   equals ``n`` calls of ``advance(step)`` everywhere;
 * over many steps the spread grows like a random walk of variance ``f^2/3`` per step, as in
-  SPEC; within a step the motion is ballistic, as a finite-correlation eddy's is (a Brownian
+  docs/world.md; within a step the motion is ballistic, as a finite-correlation eddy's is (a Brownian
   ``sqrt(dt)`` rule would give an unbounded velocity as ``dt -> 0`` and make the world depend
   on the call rate through how many random numbers are drawn).
 
@@ -170,7 +170,7 @@ class FieldWorld:
             grid: the site's simulator grid (``site.grid``); its mask must match ``frame``.
             frame: cell <-> lat/lon geometry (``site.geo``, a ``SiteGrid``).
             step_seconds: the planner's step period; one step of drift takes this long.
-            config: trash rules (SPEC defaults); ``episode_length`` is how many steps of
+            config: trash rules (docs/world.md defaults); ``episode_length`` is how many steps of
                 fluctuation are drawn at reset (later ones are drawn on demand).
             camera: detection model (defaults of :class:`CameraModel`).
         """
@@ -201,7 +201,7 @@ class FieldWorld:
 
     # -- episode -------------------------------------------------------------------------------
     def reset(self, seed: int | np.random.Generator) -> None:
-        """New trash (SPEC rules) from a generator seeded here; time goes back to 0.
+        """New trash (docs/world.md rules) from a generator seeded here; time goes back to 0.
 
         An int seed gives the same trash as the grid simulator's episode of that seed.
         """
@@ -278,7 +278,7 @@ class FieldWorld:
         """What a camera at (lat, lon) sees: every live item within ``camera_radius_m``.
 
         Range is the Euclidean ground distance to the true item (cameras see over land, as in
-        SPEC). Each detection gets the camera's position noise, a confidence falling with
+        docs/world.md). Each detection gets the camera's position noise, a confidence falling with
         distance, and may be dropped with the false-negative rate; noise comes from ``rng``.
         """
         if camera_radius_m < 0:

@@ -1,4 +1,4 @@
-"""The 6-channel observation of SPEC.md, values in [0, 1].
+"""The 6-channel observation of docs/world.md, values in [0, 1].
 
 Channels 0-3 are the same for every agent of a step and are built once per episode
 (``shared``); channels 4-5 depend on the observer (``own``). ``dense()`` concatenates them

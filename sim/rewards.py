@@ -1,4 +1,4 @@
-"""The coded rewards of SPEC.md (the form that produced the paper's table).
+"""The coded rewards of docs/world.md (the form that produced the paper's table).
 
 r_alpha = -d(p_n), 0 for a cleaner that collected this step.
 Cleaner: c_alpha*r_alpha + c_delta*collected.

@@ -1,7 +1,7 @@
 """Shortest sailing distances between water cells, and the distance to the nearest flagged
 cell by them.
 
-The reward's d(p) is land-blind (SPEC): across a pier the nearest item as the crow flies
+The reward's d(p) is land-blind (docs/world.md): across a pier the nearest item as the crow flies
 can be a long way round. A policy that wants the way a cleaner must actually sail reads these
 instead: the length of the shortest path of speed-1 moves over water (1 per straight step,
 sqrt(2) per diagonal one), for all pairs of water cells at once.

@@ -1,6 +1,6 @@
 """Real ArduPilot Rover SITL for integration tests (../shared/sitl/ardurover, loopback only).
 
-The boats themselves are :class:`sim.ardupilot_sitl.ArduPilotBoat` (what ``trashfleet sim
+The boats themselves are :class:`sim.sitl.ardupilot.ArduPilotBoat` (what ``trashfleet sim
 --autopilot ardupilot`` flies); this module finds the binary, or skips the test saying why
 where it is absent (a user's machine).
 """

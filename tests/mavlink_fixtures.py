@@ -19,8 +19,8 @@ from shapely.geometry import Point, Polygon
 
 from bridge import Bridge
 from bridge.link import encode, make_codec
-from sim.boat_model import BoatParams
-from sim.sitl_boat import SitlBoat
+from sim.sitl.boat import SitlBoat
+from sim.sitl.boat_model import BoatParams
 
 HOME = (43.46280, -3.80490)
 SPEEDUP = 20.0  # simulated seconds per wall second

@@ -30,7 +30,7 @@ from planner.field_run import run_mission
 from planner.mission import MissionOptions
 from planner.mission_log import read_log
 from planner.site import Site, load_site
-from sim.ardupilot_sitl import ArduPilotBoat
+from sim.sitl.ardupilot import ArduPilotBoat
 from tests.ardupilot_fixtures import free_port, need_sitl
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")  # the boats live in the module's loop
@@ -290,14 +290,12 @@ async def test_link_loss_by_sigstop_is_seen_and_recovered(fleet):
     bridge, boats = await open_boats([radio(process)], [process.sysid])
     try:
         boat = boats[0]
-        lost_at = found_at = None
+        loop = asyncio.get_running_loop()
+        events: list[tuple[bool, float, bool, float]] = []  # lost?, silence, paused?, wall
 
-        def on_link(_vehicle: Vehicle, lost: bool) -> None:
-            nonlocal lost_at, found_at
-            if lost:
-                lost_at = time.monotonic()
-            else:
-                found_at = time.monotonic()
+        def on_link(vehicle: Vehicle, lost: bool) -> None:
+            events.append((lost, loop.time() - vehicle.last_heartbeat, not process.link_up,
+                           time.monotonic()))
 
         boat.on_link_change(on_link)
         stopped = time.monotonic()
@@ -308,9 +306,13 @@ async def test_link_loss_by_sigstop_is_seen_and_recovered(fleet):
             process.unpause()
         resumed = time.monotonic()
         await boat.wait_link(lost=False, timeout=10)
+        (lost, silence, paused, lost_at), (found, _, paused_again, found_at) = events[:2]
         print(f"SIGSTOP: lost after {lost_at - stopped:.1f} s, found {found_at - resumed:.1f} s "
               "after SIGCONT")
-        assert LOST_AFTER_S - 0.5 <= lost_at - stopped <= LOST_AFTER_S + 2
+        # judged on the bridge's own clock: lost only after LOST_AFTER_S of silence, while
+        # the autopilot was stopped; found again once it runs
+        assert lost and silence >= LOST_AFTER_S and paused
+        assert not found and not paused_again
         assert boat.state.armed and boat.state.mode == "LOITER"
     finally:
         await bridge.close()

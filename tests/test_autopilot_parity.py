@@ -1,4 +1,4 @@
-"""One probe, two autopilots: our mock boat (sim.sitl_boat) against ArduPilot Rover SITL.
+"""One probe, two autopilots: our mock boat (sim.sitl.boat) against ArduPilot Rover SITL.
 
 :mod:`tests.autopilot_probe` takes the same steps on both, in the same order, over real MAVLink
 bytes on loopback TCP, and records what each answers. Here the two records are compared field by
@@ -21,7 +21,6 @@ import json
 import math
 import socket
 import subprocess
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -29,8 +28,8 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.boat_model import BoatParams
-from sim.sitl_boat import SitlBoat
+from sim.sitl.boat import SitlBoat
+from sim.sitl.boat_model import BoatParams
 from tests.autopilot_probe import Link, Probe, distance_m, offset, run_probe
 
 SITL = Path(__file__).resolve().parents[2] / "shared" / "sitl"
@@ -255,12 +254,12 @@ async def probe_mock(**options: Any) -> dict[str, Any]:
 
 
 async def test_mock_answers_the_probe_as_ardupilot_did() -> None:
-    started = time.monotonic()
+    # how long it may take is the probe's own wall limit (ProbeError) and pytest-timeout's, not
+    # an assert here: a busy machine is slower, not wrong
     record = await probe_mock()
     found = differences(ARDUPILOT_RECORD, record)
     assert found == set(KNOWN_DIFFERENCES), explain(
         ARDUPILOT_RECORD, record, found ^ set(KNOWN_DIFFERENCES))
-    assert time.monotonic() - started < 20
 
 
 def free_sitl_instance() -> int:
@@ -307,7 +306,6 @@ def probe_sitl(folder: Path) -> dict[str, Any]:
 async def test_mock_and_a_fresh_ardupilot_boat_answer_alike(tmp_path: Path) -> None:
     if not (SITL / "ardurover").is_file():
         pytest.skip(SITL_MISSING)
-    started = time.monotonic()
     real, mock = await asyncio.gather(asyncio.to_thread(probe_sitl, tmp_path), probe_mock())
     found = differences(real, mock)
     assert found == set(KNOWN_DIFFERENCES), explain(real, mock, found ^ set(KNOWN_DIFFERENCES))
@@ -315,7 +313,6 @@ async def test_mock_and_a_fresh_ardupilot_boat_answer_alike(tmp_path: Path) -> N
     assert not drift, ("SITL no longer answers as ARDUPILOT_RECORD says; re-record it:\n"
                        + explain(ARDUPILOT_RECORD, real, drift)
                        + "\nfresh record: " + json.dumps(real, sort_keys=True))
-    assert time.monotonic() - started < 60
 
 
 # -- mock-only: what the probe's one path does not reach ----------------------------------------

@@ -20,12 +20,12 @@ import zenoh
 from pydantic import ValidationError
 from pyproj import Transformer
 
-from planner.bus import (
+from planner.bus import ZenohBus
+from planner.bus_client import (
     BusConfig,
     DetectionPublisher,
     LatestModel,
     LatestPlan,
-    ZenohBus,
     open_session,
     zenoh_config,
 )
@@ -277,10 +277,13 @@ async def test_late_joiner_gets_the_latest_model_at_once(planner: tuple[ZenohBus
             data = json.loads(replies[0].ok.payload.to_bytes())
             assert (len(replies), data["version"], data["run"]) == (1, 3, run.id)
 
-            started = time.monotonic()
-            latest = await LatestModel.open(late, PREFIX)
-            latest_plan = await LatestPlan.open(late, PREFIX)
-            assert time.monotonic() - started < 1.0
+            # "At once": open returns on the planner's reply to its query, not by waiting the
+            # query out (a query timeout far past LIMIT_S: waiting it out fails the guard), and
+            # holds version 3 with nothing published since, so it came from that reply
+            wait_out = 10 * LIMIT_S
+            latest = await LatestModel.open(late, PREFIX, query_timeout=wait_out)
+            latest_plan = await LatestPlan.open(late, PREFIX, query_timeout=wait_out)
+            assert (latest.accepted, latest_plan.accepted) == (1, 1)
             assert latest.latest is not None and latest.latest.version == 3
             assert latest_plan.latest is not None and latest_plan.latest.version == 3
 

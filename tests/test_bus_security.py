@@ -1,7 +1,7 @@
 """Who may say what on the bus: credentials, the router's ACL and TLS, with real zenoh sessions.
 
 Every session is on 127.0.0.1 (free ports, scouting off); the router is a planner-role session
-made with :func:`planner.bus.open_session` and generated credentials. "Nothing got through"
+made with :func:`planner.bus_client.open_session` and generated credentials. "Nothing got through"
 is checked after a marker that went the same way did get through, never by a bare sleep.
 """
 
@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from planner.bus import BusConfig, BusKeys, open_session, zenoh_config
+from planner.bus_client import BusConfig, BusKeys, open_session, zenoh_config
 from planner.bus_security import (
     ACL_MESSAGES,
     BusCredentials,

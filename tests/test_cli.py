@@ -114,9 +114,31 @@ def test_resume_continues_the_counters(tiny_map, tmp_path) -> None:
 
 def test_train_errors_are_one_line(tiny_map, tmp_path, capsys) -> None:
     assert cli.main(["train", "--map", str(tiny_map), "--out", str(tmp_path), "--budget", "soon"]) == 2
-    assert "--budget expects a duration" in capsys.readouterr().err
+    assert "argument --budget: expects a duration" in capsys.readouterr().err
     assert cli.main(["train", "--map", str(tiny_map), "--out", str(tmp_path / "x"), "--resume"]) == 2
     assert "no train_state.pt" in capsys.readouterr().err
+
+
+def test_the_train_command_line_is_generated_from_train_config() -> None:
+    """One declaration per knob: every TrainConfig field is an option with its help text, and
+    what is parsed is what the run gets."""
+    import dataclasses
+
+    from policies.dddql.train import TrainConfig
+
+    parser = cli.build_parser()
+    train = parser._subparsers._group_actions[0].choices["train"]
+    options = {a.dest: a for a in train._actions}
+    for f in dataclasses.fields(TrainConfig):
+        if f.name != "world":
+            assert f.name in options and f.metadata["help"] in options[f.name].help, f.name
+    args = parser.parse_args(["train", "--map", "m.csv", "--out", "o", "--gamma", "0.9",
+                              "--envs", "4", "--budget", "1h30m", "--no-replay-save"])
+    cfg = cli.config_from_arguments(TrainConfig, args, world={})
+    assert (cfg.gamma, cfg.n_envs, cfg.budget_seconds, cfg.save_replay) == (0.9, 4, 5400.0, False)
+    assert cfg.lr_end == cfg.lr  # unset: constant learning rate
+    assert dataclasses.replace(cfg, gamma=0.99, n_envs=32, budget_seconds=7200.0,
+                               save_replay=True, map="", out="runs/dddql") == TrainConfig()
 
 
 POND = __import__("pathlib").Path(__file__).parent / "fixtures_site" / "mission_pond.yaml"

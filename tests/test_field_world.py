@@ -1,4 +1,4 @@
-"""The field trash world on the shipped default site: SPEC trash, time scaling, cameras."""
+"""The field trash world on the shipped default site: docs/world.md trash, time scaling, cameras."""
 
 from __future__ import annotations
 

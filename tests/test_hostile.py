@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import BackgroundTaskFailed, distance_m
 from bridge.link import make_codec
-from planner.bus import BusConfig, open_session
+from planner.bus_client import BusConfig, open_session
 from planner.mission_log import read_log
 from planner.simulate import SimOptions, simulate
 from planner.site import load_site

@@ -20,7 +20,7 @@ import zenoh
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import BridgeError
-from planner.bus import DetectionPublisher
+from planner.bus_client import DetectionPublisher
 from planner.mission_log import read_log
 from planner.simulate import SimOptions, simulate
 from planner.site import load_site
@@ -41,7 +41,7 @@ def listening_on_free_ports(site):
 async def start_site_boats(site, **options):
     """SITL-like boats at the site's deployment cells, pushing to the site's udpin ports
     (what `trashfleet run` finds there in the field); ``options`` go to each SitlBoat."""
-    from sim.sitl_boat import SitlBoat
+    from sim.sitl.boat import SitlBoat
 
     boats = []
     for v, (r, c) in zip(site.vehicles, site.deploy_cells, strict=False):
@@ -142,28 +142,34 @@ async def test_full_mission_collects_and_publishes_a_decodable_model_every_step(
 
 
 async def _mission_with_event(pond, tmp_path, *, steps, seed, at_step, event, timeout):
-    """Fly a simulated mission, calling ``event(fleet)`` after step ``at_step``;
+    """Fly a simulated mission, calling ``event(fleet, mission)`` after step ``at_step``;
     -> (the logged steps, the simulated fleet)."""
     fleet_ref = {}
 
     def on_step(plan):
         if plan.step == at_step:
-            event(fleet_ref["fleet"])
+            event(fleet_ref["fleet"], fleet_ref["mission"])
+
+    def remember(mission, fleet):
+        fleet_ref.setdefault("fleet", fleet)
+        fleet_ref.setdefault("mission", mission)
 
     options = SimOptions(out=tmp_path, speedup=SPEEDUP, steps=steps, free_ports=True, seed=seed)
     async with asyncio.timeout(timeout):
-        report = await simulate(pond, options, on_step=on_step,
-                                mission_hook=lambda _m, f: fleet_ref.setdefault("fleet", f))
+        report = await simulate(pond, options, on_step=on_step, mission_hook=remember)
     assert report.reason == "completed"
     return read_log(report.log).steps, fleet_ref["fleet"]
 
 
 async def test_a_boat_that_drops_its_link_is_planned_around_and_rejoins(pond, tmp_path):
-    dropped_at = []
+    verdicts = []  # the bridge's loss verdict: (steps logged by then, silence, boat's radio up)
 
-    def drop(fleet):
-        fleet.boats[2].drop_link(7.0)  # cleaner-1 out of range for 7 s (wall)
-        dropped_at.append(time.time())
+    def drop(fleet, mission):
+        boat, vehicle = fleet.boats[2], mission.vehicles[2]  # cleaner-1
+        boat.drop_link(7.0)  # out of range for 7 s (wall)
+        last_heard, loop = vehicle.last_heartbeat, asyncio.get_running_loop()
+        vehicle.on_link_change(lambda _v, lost: lost and verdicts.append(
+            (mission.steps_done, loop.time() - last_heard, boat.link_up)))
 
     steps, _ = await _mission_with_event(pond, tmp_path, steps=70, seed=2, at_step=3, event=drop,
                                          timeout=120)
@@ -171,8 +177,11 @@ async def test_a_boat_that_drops_its_link_is_planned_around_and_rejoins(pond, tm
     first_out = present.index(False)
     back = present.index(True, first_out)
     assert 3 < first_out and back > first_out
-    # lost after 5 s of silence, and out of the plan made next
-    assert steps[first_out]["planned"] - dropped_at[0] <= 5.5
+    # lost after 5 s of silence (on the bridge's clock), during the drop, and out of the plan
+    # made next: the step in flight at the verdict still had it, the one after did not
+    done, silence, radio_up = verdicts[0]
+    assert silence > 5.0 and not radio_up, (silence, radio_up)
+    assert first_out == done + 1
     gone = steps[first_out:back]
     assert all(not s["sent"][2] for s in gone)
     others_moved = {tuple(map(tuple, s["nodes"][:2] + s["nodes"][3:])) for s in gone}
@@ -215,7 +224,7 @@ async def test_run_flies_the_site_boats_with_no_simulation(pond, tmp_path):
 async def test_a_boat_taken_over_by_a_person_is_left_alone(pond, tmp_path):
     """A boat switched to MANUAL mid-mission (an operator took it) gets no more waypoints."""
 
-    def take_over(fleet):
+    def take_over(fleet, _mission):
         fleet.boats[3].mode = "MANUAL"  # as if set from the operator's radio
 
     steps, fleet = await _mission_with_event(pond, tmp_path, steps=12, seed=5, at_step=3,
@@ -229,7 +238,7 @@ async def test_a_boat_taken_over_by_a_person_is_left_alone(pond, tmp_path):
 
 async def test_run_with_site_credentials_serves_only_logged_in_viewers(pond, tmp_path):
     """A site's zenoh.credentials: the planner is the router and checks every login."""
-    from planner.bus import BusConfig, LatestModel, open_session
+    from planner.bus_client import BusConfig, LatestModel, open_session
     from planner.bus_security import BusSecurity, generate_credentials
     from planner.field_run import run_mission
     from planner.simulate import on_free_ports

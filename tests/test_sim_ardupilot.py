@@ -19,7 +19,7 @@ import pytest
 from bridge import distance_m
 from planner import cli
 from planner.mission_log import read_log
-from sim.ardupilot_sitl import (
+from sim.sitl.ardupilot import (
     ARDUROVER_ENV,
     ArduPilotError,
     claim_instance,

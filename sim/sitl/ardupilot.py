@@ -43,7 +43,7 @@ from typing import IO, Self
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .sitl_boat import signing_timestamp_now
+from .boat import signing_timestamp_now
 
 log = logging.getLogger(__name__)
 
@@ -160,7 +160,7 @@ class ArduPilotBoat:
     """One ArduPilot Rover SITL motorboat, with its companion link for positions and signing.
 
     The same surface :class:`~planner.simulate.SimulatedFleet` uses from
-    :class:`~sim.sitl_boat.SitlBoat`: ``start``/``stop``, ``position``, ``link_up``."""
+    :class:`~sim.sitl.boat.SitlBoat`: ``start``/``stop``, ``position``, ``link_up``."""
 
     def __init__(
         self,

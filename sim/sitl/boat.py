@@ -18,7 +18,7 @@ ArduPilot Rover 4.7 SITL (``../shared/sitl/ardurover``), measured with the probe
   Refusals are COMMAND_ACK FAILED plus ArduPilot's "Arm: ..." STATUSTEXT; while disarmed it
   runs its checks once a second (SYS_STATUS's pre-arm bit is the last result, kept while armed)
   and, failing, repeats the reason as "PreArm: ..." every 30 s;
-- parameters (:mod:`sim.autopilot_params`: ArduPilot's names, types, defaults): read by name
+- parameters (:mod:`sim.sitl.autopilot_params`: ArduPilot's names, types, defaults): read by name
   (answered with index 65535) or index, set (echoed; unknown names get no answer), listed
   (every index once, one count, after the firmware banner). WP_SPEED (0: CRUISE_SPEED) is the
   speed in GUIDED and AUTO, taken on entering the mode; RTL_SPEED (0: WP_SPEED) in RTL;
@@ -33,7 +33,7 @@ ArduPilot Rover 4.7 SITL (``../shared/sitl/ardurover``), measured with the probe
   (AVOID_ENABLE) slows it to stop FENCE_MARGIN short of the fence. A breach while armed (e.g.
   a smaller fence) takes FENCE_ACTION (RTL, HOLD, SmartRTL, disarm, LOITER; more than 100 m
   outside: HOLD), with "Manual recovery started";
-- HOLD only cuts the throttle: the boat glides on (:class:`~sim.boat_model.BoatModel`); LOITER,
+- HOLD only cuts the throttle: the boat glides on (:class:`~sim.sitl.boat_model.BoatModel`); LOITER,
   GUIDED once arrived and RTL at home hold position. Home follows a disarmed boat (ArduPilot's
   update_home, 0.5 m) until DO_SET_HOME locks it; RTL goes there, "Reached destination";
 - COMMAND_ACK for every COMMAND_LONG / COMMAND_INT (UNSUPPORTED for unknown commands);
@@ -263,7 +263,7 @@ class SitlBoat:
 
     Boot timing (``gps_fix_delay_s``, ``ekf_gps_delay_s``, ``rc_mode_switch_s``; None: no RC)
     and parameters default to ArduPilot's; ``params`` seeds WP_SPEED and WP_RADIUS, and
-    ``param_overrides`` sets any parameter of :mod:`sim.autopilot_params` before boot.
+    ``param_overrides`` sets any parameter of :mod:`sim.sitl.autopilot_params` before boot.
     ``request_style`` is how it asks for uploaded items: "request" (MISSION_REQUEST, as
     ArduPilot) or "request_int" (MISSION_REQUEST_INT).
     """

@@ -1,4 +1,4 @@
-"""The parameter table of our simulated ArduPilot Rover boat (:mod:`sim.sitl_boat`).
+"""The parameter table of our simulated ArduPilot Rover boat (:mod:`sim.sitl.boat`).
 
 Names, MAVLink types and defaults as ArduPilot Rover 4.7 SITL reports them for the motorboat
 frame (read off a freshly booted ``../shared/sitl/ardurover``). It is a subset, in ArduPilot's

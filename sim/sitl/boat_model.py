@@ -8,7 +8,7 @@ motorboat does (from 3 m/s: ~6.5 m in 5 s, ~11.5 m in 20 s, ~14 m in 40 s, ~0.1 
 A ``speed_cap`` lets the autopilot slow the boat down (fence avoidance). Positions are degrees;
 motion is integrated on a local flat-earth tangent plane, which is exact enough over a harbour.
 
-No I/O here; :mod:`sim.sitl_boat` wraps it in MAVLink.
+No I/O here; :mod:`sim.sitl.boat` wraps it in MAVLink.
 """
 
 from __future__ import annotations
