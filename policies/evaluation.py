@@ -1,9 +1,13 @@
-"""The evaluation protocol behind the paper's table (SPEC.md, "Metrics and the evaluation ...").
+"""The evaluation protocol behind the paper's table (docs/world.md, "Evaluation protocol").
 
 Every policy is run on the same episodes: episode ``i`` of an evaluation with seed ``s`` resets
 the world from :func:`evaluation_seeds` ``(s, n)[i]``, so K, the source, the items, the wind,
 the start permutation and every step's fluctuation are identical for every algorithm (the world
 owns its random streams; a policy's own generator never touches them).
+
+A policy's randomness (tie breaking, PSO's draws, headings) is one stream per episode, seeded from
+the policy's seed (the evaluation seed) and the episode's key (:mod:`policies.base`), so every
+per-episode result is the same whatever ``batch`` is: batching changes timing only.
 
 Seed rule. Evaluation seeds live in their own range: ``EVAL_SEED_BASE + s * MAX_EPISODES + i``
 with ``EVAL_SEED_BASE = 10**17``. Training must draw its episode seeds below ``EVAL_SEED_BASE``
@@ -46,7 +50,7 @@ _CURVES = ("ptc", "mse_paper", "mse_plain")
 
 PolicyFactory = Callable[[int | None], Policy]
 
-# The paper's table (SPEC.md), final step, 100 episodes; its "MSE" is the paper-convention
+# The paper's table (README.md), final step, 100 episodes; its "MSE" is the paper-convention
 # figure (compare with ``mse_paper``). Columns: algorithm, PTC, CI, MSE, CI, ms/decision.
 _PAPER_COLUMNS = ("algorithm", "ptc", "ptc_ci", "mse", "mse_ci", "ms")
 _PAPER_A = [
@@ -303,7 +307,8 @@ def evaluate(
     batch = min(batch or episodes, episodes)
     if not 0 <= record_episode < episodes:
         raise ValueError(f"record_episode must be in 0..{episodes - 1}, got {record_episode}")
-    # The policy's own stream is derived from the evaluation seed too, so reruns are identical.
+    # The policy's streams are derived from the evaluation seed and each episode's key, so
+    # reruns, and runs with another batch, give identical episodes.
     policy_obj = factory(seed)
     bar = _Progress(progress, f"{name} on {grid.name}", episodes * config.episode_length)
     start = time.perf_counter()

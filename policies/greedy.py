@@ -1,6 +1,6 @@
 """The paper's one-step greedy baseline, batched over episodes.
 
-Every valid target p of an agent is scored as in the published code (SPEC.md, "Baselines"):
+Every valid target p of an agent is scored as in the published code (docs/world.md, "Baselines"):
 
 * all agents: ``-d(p)``, the land-blind Euclidean distance from p to the nearest cell the shared
   model marks as holding trash (0 when p holds known trash or nothing is known);
@@ -26,7 +26,7 @@ class GreedyPolicy(Policy):
     """One-step look-ahead on the shared model; ties broken at random.
 
     Args:
-        seed: seed of the policy's own generator (tie breaking only).
+        seed: seed of the policy's own streams (tie breaking only; one stream per episode).
         trash_weight: weight of ``Y_hat(p)`` for cleaners (the paper's c_delta, 50).
         explore_weights: (w while covered fraction <= switch, w after) for scouts.
         coverage_switch: covered fraction above which the second explore weight is used.
@@ -48,7 +48,8 @@ class GreedyPolicy(Policy):
 
     def act(self, state: FleetState) -> np.ndarray:
         scores = self.scores(state)
-        return state.decide(lambda agent, allowed, _t: pick_best(scores[:, agent], allowed, self.rng))
+        rng = self.random_source(state)
+        return state.decide(lambda agent, allowed, _t: pick_best(scores[:, agent], allowed, rng))
 
     def scores(self, state: FleetState) -> np.ndarray:
         """(E, N, 8) score of every move of every agent (meaningless where the move is invalid).

@@ -24,7 +24,7 @@ import numpy as np
 from sim import N_ACTIONS, STAY, FleetState
 from sim.moves import pick_random
 
-from .base import HeadingPolicy
+from .base import HeadingPolicy, RandomSource
 
 FORWARD, TURN, REVERSE, TURN2, RECEED, RECEED2 = range(6)
 # move of each state relative to the heading, in action steps of 45deg
@@ -46,16 +46,19 @@ class LawnMowerPolicy(HeadingPolicy):
     def reset(self, state: FleetState, envs: np.ndarray | None = None) -> None:
         shape = state.positions.shape
         if envs is None or self.heading is None or self.heading.shape != shape:
-            self.heading = self.rng.integers(0, N_ACTIONS, shape)
+            super().reset(state)
+            self.heading = self.random_source(state).integers(0, N_ACTIONS, shape)
             self.mode = np.full(shape, FORWARD, np.int64)
             self.turn_count = np.zeros(shape, np.int64)
             return
+        super().reset(state, envs)
         envs = np.asarray(envs, np.int64)
-        self.heading[envs] = self.rng.integers(0, N_ACTIONS, (len(envs), shape[1]))
+        self.heading[envs] = self.random_source(state).rows(envs).integers(
+            0, N_ACTIONS, (len(envs), shape[1]))
         self.mode[envs] = FORWARD
         self.turn_count[envs] = 0
 
-    def _choose(self, agent: int, allowed: np.ndarray) -> np.ndarray:
+    def _choose(self, agent: int, allowed: np.ndarray, rng: RandomSource) -> np.ndarray:
         env = np.arange(allowed.shape[0])
         h, mode, count = self.heading[:, agent], self.mode[:, agent], self.turn_count[:, agent]
 
@@ -91,8 +94,8 @@ class LawnMowerPolicy(HeadingPolicy):
             new_count = np.where(stuck, 0, new_count)
             action = np.where(stuck, h, action)
         stuck = blocked(action)
-        if stuck.any():
-            action = np.where(stuck, pick_random(allowed, self.rng), action)
+        if stuck.any():  # only the stuck episodes draw: a draw never depends on the others
+            action[stuck] = pick_random(allowed[stuck], rng.rows(stuck))
             h = np.where(stuck & (action >= 0), action, h)
         # boxed in (by other vehicles): stay and keep the sweep state for the next step
         free = allowed.any(axis=1)

@@ -5,13 +5,14 @@ Each vehicle is a particle with a velocity (row, col) in cells. Every step
     v <- v + c1*u1*(best_local - p) + c2*u2*(argmax Y_hat - p)
            + c3*u3*(nearest uncovered water - p) + c4*u4*(nearest Y_hat > 0 - p),
 
-u ~ U(0, 1) from the policy's own generator, then v is rescaled to the vehicle's move length
+u ~ U(0, 1) from the policy's own stream of each episode, then v is rescaled to the vehicle's move length
 (that rescaled v is the inertia the next step adds to, as in the authors' ``PSO_no_GP``). The
 allowed move whose direction is closest to v (largest cosine) wins, through the shared masking.
 
-Coefficient sets (c1, c2, c3, c4), SPEC.md: scouts explore with (0.5, 0, 3.2697, 0) up to step
-75 or while no trash is known and exploit with (3.6845, 1.5614, 0, 3.6703) after; cleaners use
-(0, 2, 0, 3) once any trash is known, else the scouts' exploration set.
+Coefficient sets (c1, c2, c3, c4), docs/world.md "Baselines": scouts explore with
+(0.5, 0, 3.2697, 0) up to step 75 or while no trash is known and exploit with
+(3.6845, 1.5614, 0, 3.6703) after; cleaners use (0, 2, 0, 3) once any trash is known, else the
+scouts' exploration set.
 
 ``best_local`` is where the vehicle saw the most trash: the cell it stood on when the model's
 count inside its own disc was largest (ties move it to the newer cell, as the authors' ``>=``).
@@ -26,7 +27,7 @@ from sim import ACTION_DELTAS, FleetState
 from sim.moves import pick_best
 from sim.nearest import nearest_flagged
 
-from .base import Policy
+from .base import Policy, RandomSource
 
 Coefficients = tuple[float, float, float, float]
 
@@ -38,7 +39,7 @@ class PSOPolicy(Policy):
     """Particle swarm with per-episode velocities and best-seen locations.
 
     Args:
-        seed: seed of the policy's own generator (the u draws and tie breaking).
+        seed: seed of the policy's own streams (the u draws and tie breaking).
         explore: scouts' (and trash-less cleaners') coefficients.
         exploit: scouts' coefficients after ``switch_step`` once trash is known.
         clean: cleaners' coefficients once trash is known.
@@ -66,6 +67,7 @@ class PSOPolicy(Policy):
 
     # -- per-episode memory ------------------------------------------------------------------
     def reset(self, state: FleetState, envs: np.ndarray | None = None) -> None:
+        super().reset(state, None if not self._sized_for(state) else envs)
         if envs is None or not self._sized_for(state):
             n_envs, n_agents = state.positions.shape
             self.velocity = np.zeros((n_envs, n_agents, 2))
@@ -84,10 +86,11 @@ class PSOPolicy(Policy):
     def act(self, state: FleetState) -> np.ndarray:
         if not self._sized_for(state):
             self.reset(state)
+        rng = self.random_source(state)
         self._remember_best(state)
-        velocity = self._update_velocity(state)
+        velocity = self._update_velocity(state, rng)
         scores = velocity @ _DIRECTIONS.T  # (E, N, 8); |v| is the same for every move
-        return state.decide(lambda agent, allowed, _t: pick_best(scores[:, agent], allowed, self.rng))
+        return state.decide(lambda agent, allowed, _t: pick_best(scores[:, agent], allowed, rng))
 
     def coefficients(self, state: FleetState) -> np.ndarray:
         """(E, N, 4) the coefficient set each vehicle uses this step."""
@@ -106,7 +109,7 @@ class PSOPolicy(Policy):
         self.best_measure[better] = measure[better]
         self.best_cell[better] = state.positions[better]
 
-    def _update_velocity(self, state: FleetState) -> np.ndarray:
+    def _update_velocity(self, state: FleetState, rng: RandomSource) -> np.ndarray:
         grid, belief, positions = state.grid, state.belief, state.positions
         n_envs, n_agents = positions.shape
         width = grid.shape[1]
@@ -120,7 +123,7 @@ class PSOPolicy(Policy):
 
         here = grid.cell_of(positions)[:, :, None, :]  # (E, N, 1, 2)
         offsets = np.where((targets >= 0)[..., None], grid.cell_of(targets) - here, 0)
-        pull = coeffs * self.rng.random((n_envs, n_agents, 4))
+        pull = coeffs * rng.random((n_envs, n_agents, 4))
         velocity = self.velocity + (pull[..., None] * offsets).sum(axis=2)
         norm = np.linalg.norm(velocity, axis=2, keepdims=True)
         speed = state.fleet.speed[None, :, None]

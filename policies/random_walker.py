@@ -14,7 +14,7 @@ import numpy as np
 from sim import N_ACTIONS, FleetState
 from sim.moves import pick_random
 
-from .base import HeadingPolicy
+from .base import HeadingPolicy, RandomSource
 
 _NONE = -1  # no heading yet (start of an episode)
 
@@ -29,13 +29,14 @@ class RandomWalkerPolicy(HeadingPolicy):
         self.heading: np.ndarray | None = None  # (E, N) action index or _NONE
 
     def reset(self, state: FleetState, envs: np.ndarray | None = None) -> None:
+        super().reset(state, envs)
         shape = state.positions.shape
         if envs is None or self.heading is None or self.heading.shape != shape:
             self.heading = np.full(shape, _NONE, np.int64)
         else:
             self.heading[np.asarray(envs, np.int64)] = _NONE
 
-    def _choose(self, agent: int, allowed: np.ndarray) -> np.ndarray:
+    def _choose(self, agent: int, allowed: np.ndarray, rng: RandomSource) -> np.ndarray:
         env = np.arange(allowed.shape[0])
         heading = self.heading[:, agent]
         has_heading = heading != _NONE
@@ -45,7 +46,7 @@ class RandomWalkerPolicy(HeadingPolicy):
         not_reverse = ~(has_heading[:, None] & (np.arange(N_ACTIONS) == reverse[:, None]))
         candidates = allowed & not_reverse
         candidates = np.where(candidates.any(axis=1, keepdims=True), candidates, allowed)
-        action = np.where(keep, heading, pick_random(candidates, self.rng))
+        action = np.where(keep, heading, pick_random(candidates, rng))
 
         moved = action >= 0
         self.heading[moved, agent] = action[moved]

@@ -28,6 +28,7 @@ class TeamPolicies(Policy):
         self.name = ",".join(sorted(names))
 
     def reset(self, state: FleetState, envs: np.ndarray | None = None) -> None:
+        super().reset(state, envs)
         for policy in {id(p): p for p in self.by_team.values()}.values():
             policy.reset(state, envs)
 

@@ -111,7 +111,7 @@ class SharedBelief:
 
     def update(
         self, agent_cells: np.ndarray, item_cells: np.ndarray, envs: np.ndarray | None = None,
-        present: np.ndarray | None = None, details: bool = True,
+        present: np.ndarray | None = None, details: bool = True, cover: bool = True,
     ) -> DiscUpdate:
         """Fuse one step of observations into the model, coverage and trails.
 
@@ -125,6 +125,8 @@ class SharedBelief:
             present: (E', N) bool, vehicles that see this step (default all); an absent one
                 (lost link) covers nothing and its trail holds.
             details: also return the model before/after in every disc (rewards need them).
+            cover: mark the discs covered (False: fuse the model and trails only, as the
+                authors' code does at reset; ``WorldConfig.cover_at_reset``).
         """
         n = self.grid.n_cells
         step = envs is None
@@ -149,10 +151,12 @@ class SharedBelief:
         model[where] = 0
         self._add_items(model, envs, view, item_cells)
 
-        coverage[where[was_uncovered]] = True  # coverage counts water cells only
+        if cover:
+            coverage[where[was_uncovered]] = True  # coverage counts water cells only
         after = model.take(where) if details else None
         update = DiscUpdate(disc, disc < n, eta, was_uncovered, model_before, after)
-        self.covered_count[envs] += update.newly_covered()
+        if cover:
+            self.covered_count[envs] += update.newly_covered()
         trail = self.trail if step else self.trail[envs]
         moved = np.concatenate([trail[:, :, 1:], agent_cells[:, :, None]], axis=2)
         moved = moved if present is None else np.where(present[:, :, None], moved, trail)

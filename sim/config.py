@@ -1,8 +1,12 @@
-"""World parameters and fleets: every number SPEC.md pins, each settable on its own.
+"""World parameters and fleets: every number docs/world.md pins, each settable on its own.
 
 ``WorldConfig.preset("paper")`` is the configuration that produced the paper's table (scout
 vision radius 4, as the published code ran); ``preset("paper_text")`` is the same world with
-the radius 6 the paper's text states.
+the radius 6 the paper's text states; ``preset("authors_code")`` is the paper world with the
+reset rule of the authors' published code: the launch discs (what each vehicle sees at its
+start cell) are fused into the model but not marked covered, so the first step's moves are
+scored as if that water were still unexplored. Preset names accept '-' for '_'
+(``authors-code``).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ TEAM_NAMES = {SCOUT: "scout", CLEANER: "cleaner"}
 
 
 class WorldConfig(BaseModel):
-    """Rules of the cleanup world (SPEC.md). Distances are in cells, time in steps."""
+    """Rules of the cleanup world (docs/world.md). Distances are in cells, time in steps."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -37,6 +41,11 @@ class WorldConfig(BaseModel):
     scout_radius: float = Field(4.0, ge=0)
     cleaner_radius: float = Field(1.0, ge=0)
     trail_length: int = Field(10, ge=1)
+    cover_at_reset: bool = Field(
+        True,
+        description="mark the launch discs covered at reset (docs/world.md); False: the authors' code, "
+        "which fuses them into the model but marks water covered only from the first step on",
+    )
     c_alpha: float = 1.0
     c_beta: float = 2.0
     c_gamma: float = 1.0
@@ -58,10 +67,12 @@ class WorldConfig(BaseModel):
         presets: dict[str, dict[str, object]] = {
             "paper": {},
             "paper_text": {"scout_radius": 6.0},
+            "authors_code": {"cover_at_reset": False},
         }
-        if name not in presets:
+        key = name.replace("-", "_")
+        if key not in presets:
             raise ValueError(f"unknown preset '{name}'; expected one of {sorted(presets)}")
-        return cls(**{**presets[name], **overrides})
+        return cls(**{**presets[key], **overrides})
 
     def fleet(self) -> Fleet:
         return Fleet.from_counts(self.n_scouts, self.n_cleaners, self)

@@ -4,9 +4,15 @@ Each episode owns a random generator made from its seed; everything random in th
 (start cells, K, source, items, wind, every step's fluctuation) is drawn from it at reset,
 so the same seed gives the same episode whatever any policy does with its own randomness.
 
-Step order (SPEC.md): move (conflicts resolved, invalid moves stay) -> cleaners collect in
+Step order (docs/world.md): move (conflicts resolved, invalid moves stay) -> cleaners collect in
 their cells -> trash drifts and is kept on water -> model and coverage from the new
 positions -> rewards, done. Observations are built only when asked for (``observe``).
+Reset fuses the launch discs into the model and, unless ``WorldConfig.cover_at_reset`` is
+False (preset ``authors_code``), marks them covered.
+
+Policies see an opaque per-episode key (``policy_key``, hashed from the seed), from which they
+seed their own per-episode random streams: an episode's decisions then do not depend on the
+other episodes stepped with it.
 """
 
 from __future__ import annotations
@@ -41,6 +47,17 @@ def episode_rng(seed: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(int(seed)))
 
 
+POLICY_KEY_SPAWN = 0x706F6C  # spawn key of the policy key: a stream apart from the world's
+
+
+def policy_key(seed: int) -> int:
+    """The episode key a policy sees (``FleetState.episode_keys``): a 63-bit hash of the world
+    seed, so a policy's per-episode stream follows the episode (not its batch or row) while the
+    world's own seed stays out of the policy's reach."""
+    words = np.random.SeedSequence(int(seed), spawn_key=(POLICY_KEY_SPAWN,)).generate_state(1, np.uint64)
+    return int(words[0] >> np.uint64(1))
+
+
 class CleanupEnv:
     """E episodes of the cleanup world on one grid with one fleet."""
 
@@ -67,6 +84,7 @@ class CleanupEnv:
         self.t = np.zeros(n_envs, np.int64)
         self.collected = np.zeros((n_envs, self.fleet.n), np.int64)
         self.seeds = np.full(n_envs, -1, np.int64)
+        self.episode_keys = np.full(n_envs, -1, np.int64)  # policy_key of each seed, -1 unset
 
     def _start_cells(self) -> np.ndarray:
         cells = self.grid.deploy_cells
@@ -83,7 +101,8 @@ class CleanupEnv:
     @property
     def state(self) -> FleetState:
         """What a policy may see: positions and the shared belief, never the ground truth."""
-        return FleetState(self.grid, self.fleet, self.moves, self.positions, self.belief, self.t)
+        return FleetState(self.grid, self.fleet, self.moves, self.positions, self.belief, self.t,
+                          episode_keys=self.episode_keys)
 
     @property
     def done(self) -> np.ndarray:
@@ -110,10 +129,12 @@ class CleanupEnv:
             self.positions[e] = rng.choice(self.starts, self.fleet.n, replace=False)
         self.trash.reset(envs, rngs)
         self.seeds[envs] = seeds
+        self.episode_keys[envs] = [policy_key(s) for s in seeds]
         self.t[envs] = 0
         self.collected[envs] = 0
         self.belief.reset(envs)
-        self.belief.update(self.positions[envs], self.trash.cells()[envs], envs=envs)
+        self.belief.update(self.positions[envs], self.trash.cells()[envs], envs=envs,
+                           cover=self.config.cover_at_reset)
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Advance every episode one step; an invalid or conflicting action means stay."""

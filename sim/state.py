@@ -29,6 +29,11 @@ class FleetState:
     step: np.ndarray
     present: np.ndarray | None = None  # (E, N) vehicles taking part (None: all)
     deciding: np.ndarray | None = None  # (N,) agents a policy chooses for now (None: all)
+    # (E,) int64 key of each episode, -1 where unknown (None: none known, as in the field);
+    # policies seed each episode's own random stream from it (policies.base.EpisodeStreams).
+    # It is hashed from the world seed (sim.env.policy_key), so it names the episode without
+    # handing a policy the seed that would let it regenerate the ground truth.
+    episode_keys: np.ndarray | None = None
 
     @property
     def n_envs(self) -> int:

@@ -307,3 +307,48 @@ def test_team_policies_mix_two_policies_without_conflicts():
         result = env.step(actions)
         np.testing.assert_array_equal(result.actions, actions)  # the world refused nothing
         assert all(len(set(row)) == len(row) for row in env.positions.tolist())
+
+
+@pytest.mark.parametrize("name", [*BASELINES, "random"])
+def test_an_episodes_draws_follow_it_not_its_row_or_batch(name: str) -> None:
+    """Episode 5 sails the same when stepped with 3 and 4, or as the first of another batch."""
+    grid = synthetic_grid()
+    _, alone = rollout(grid, name, policy_seed=2, env_seeds=[5], steps=30)
+    _, batched = rollout(grid, name, policy_seed=2, env_seeds=[3, 4, 5], steps=30)
+    _, shuffled = rollout(grid, name, policy_seed=2, env_seeds=[5, 9, 3, 8], steps=30)
+    np.testing.assert_array_equal(batched[:, 2], alone[:, 0])
+    np.testing.assert_array_equal(shuffled[:, 0], alone[:, 0])
+    np.testing.assert_array_equal(shuffled[:, 2], batched[:, 0])  # episode 3 too
+
+
+@pytest.mark.parametrize("name", [*BASELINES, "random"])
+def test_reset_restarts_an_episodes_stream(name: str) -> None:
+    """The same policy object replays an episode reset from the same seed move for move."""
+    grid = synthetic_grid()
+    env = CleanupEnv(grid, n_envs=2, with_rewards=False)
+    policy = make_policy(name, seed=1)
+    runs = []
+    for _ in range(2):
+        env.reset([3, 4])
+        policy.reset(env.state)
+        runs.append(np.array([env.step(policy.act(env.state)).actions for _ in range(25)]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    env.reset([4], envs=[0])  # one row restarted with another episode: it sails as episode 4
+    policy.reset(env.state, envs=np.array([0]))
+    replay = np.array([env.step(policy.act(env.state)).actions for _ in range(25)])
+    np.testing.assert_array_equal(replay[:, 0], runs[0][:, 1])
+
+
+def test_without_episode_keys_a_policy_draws_from_its_one_generator() -> None:
+    """The field planner's state carries no episode keys: the policy's ``rng`` is used."""
+    from policies.base import EpisodeStreams
+
+    mask = np.ones((6, 6), bool)
+    state = make_state(mask, [(0, 0), (5, 5)], 1, 1, n_envs=2)
+    policy = make_policy("random", seed=3)
+    assert not isinstance(policy.random_source(state), EpisodeStreams)
+    first = policy.act(state)
+    again = make_policy("random", seed=3).act(state)
+    np.testing.assert_array_equal(first, again)
+    keyed = FleetState(**{**state.__dict__, "episode_keys": np.array([11, 12])})
+    assert isinstance(policy.random_source(keyed), EpisodeStreams)

@@ -16,6 +16,7 @@ from policies.evaluation import (
     is_evaluation_seed,
     paper_rows,
 )
+from policies.registry import make_policy
 from sim import STAY, CleanupEnv, FleetState, Grid, WorldConfig
 
 
@@ -131,3 +132,73 @@ def test_unknown_policy_and_paper_rows() -> None:
         evaluate(harbour(), "no_such_policy", episodes=1, config=SHORT)
     assert {r["algorithm"] for r in paper_rows("scenario_A")} >= {"Greedy", "PSO", "DDDQL"}
     assert paper_rows("tiny_port") == []
+
+
+# -- results do not depend on --batch ---------------------------------------------------------
+def _dddql_factory():
+    from policies.dddql.policy import CheckpointPolicyFactory
+
+    return CheckpointPolicyFactory("scenario_A_greedy-guided")  # plays on any grid
+
+
+@pytest.mark.parametrize("name", ["greedy", "pso", "lawn_mower", "random_walker", "random", "dddql"])
+def test_every_episode_is_the_same_at_any_batch(name: str) -> None:
+    """Each episode's policy randomness is its own stream: batch 1, 7 and 100 (here: all 9
+    episodes at once) give identical per-episode rows, the recorded episode's path included."""
+    policy = _dddql_factory() if name == "dddql" else name
+    results = [
+        evaluate(harbour(), policy, episodes=9, seed=4, config=SHORT, batch=batch, record_episode=8)
+        for batch in (1, 7, 100)
+    ]
+    assert [r.batch for r in results] == [1, 7, 9]
+    first = results[0]
+    for other in results[1:]:
+        for curve in ("ptc", "mse_paper", "mse_plain"):
+            np.testing.assert_array_equal(getattr(other, curve), getattr(first, curve))
+        np.testing.assert_array_equal(other.steps_to_done, first.steps_to_done)
+        np.testing.assert_array_equal(other.starts, first.starts)
+        np.testing.assert_array_equal(other.paths, first.paths)
+        np.testing.assert_array_equal(other.final_truth, first.final_truth)
+    if name != "dddql":  # the random parts do act: episodes do not all sail alike
+        assert len({tuple(p) for p in first.ptc.round(6)}) > 1 or first.ptc[:, -1].max() > 0
+
+
+def test_a_policy_seed_still_changes_the_streams() -> None:
+    a = evaluate(harbour(), "random", episodes=4, seed=4, config=SHORT)
+    b = evaluate(harbour(), lambda _seed: make_policy("random", seed=99), episodes=4, seed=4, config=SHORT)
+    assert np.array_equal(a.starts, b.starts)  # the same worlds
+    assert not np.array_equal(a.paths, b.paths)  # sailed with other draws
+
+
+# -- the authors' reset rule (preset authors_code) --------------------------------------------
+def test_authors_code_preset_from_the_eval_command_line() -> None:
+    from planner import cli
+
+    parser = cli.build_parser()
+    for spelling in ("authors-code", "authors_code"):
+        args = parser.parse_args(["eval", "--map", "m.csv", "--preset", spelling])
+        assert cli.world_config(args) == WorldConfig.preset("authors_code")
+    default = cli.world_config(parser.parse_args(["eval", "--map", "m.csv"]))
+    assert default.cover_at_reset and default == WorldConfig.preset("paper")
+    args = parser.parse_args(["eval", "--map", "m.csv", "--set", "cover_at_reset=false"])
+    assert cli.world_config(args) == WorldConfig.preset("authors_code")
+
+
+@pytest.mark.parametrize(
+    ("map_name", "paper_ptc"), [("acoruna_port.csv", 93.56), ("comb_port.csv", 72.11)]
+)
+def test_greedy_matches_the_paper_with_the_authors_reset_rule(map_name: str, paper_ptc: float) -> None:
+    """The paper's protocol (100 episodes, seed 3) under the authors' code's reset rule: our
+    Greedy's PTC is the paper's within our 95% CI (the tie-breaking streams alone move a
+    100-episode mean by 1.3-2.3 points, so a tighter bound would test the draws); on the open
+    Scenario A the rule itself is worth several points on the same episodes (~2 s an evaluation)."""
+    from .conftest import anchor_grid
+
+    grid = anchor_grid(map_name)
+    authors = evaluate(grid, "greedy", episodes=100, seed=3, config=WorldConfig.preset("authors_code"))
+    row = authors.row()
+    assert abs(row["ptc"] - paper_ptc) < row["ptc_ci"], row
+    if map_name == "acoruna_port.csv":
+        spec = evaluate(grid, "greedy", episodes=100, seed=3, config=WorldConfig.preset("paper"))
+        np.testing.assert_array_equal(spec.totals, authors.totals)
+        assert row["ptc"] > spec.row()["ptc"] + 2.0

@@ -1,4 +1,4 @@
-"""The simulator's rules (SPEC.md) checked on hand-made maps and random rollouts."""
+"""The simulator's rules (docs/world.md) checked on hand-made maps and random rollouts."""
 
 from __future__ import annotations
 
@@ -480,3 +480,99 @@ def test_env_without_history_is_the_same_world(scenario_a):
     assert (full.belief.covered_count == lean.belief.covered_count).all()
     with pytest.raises(ValueError, match="no model history"):
         lean.belief.model_at(1)
+
+
+# -- the reset rule: docs/world.md covers the launch discs, the authors' code does not -------------
+LAUNCH = """
+#########
+#.......#
+#.......#
+#.......#
+#...##..#
+#.......#
+#########
+"""
+
+
+def launch_envs():
+    """The same three episodes under docs/world.md's reset rule and under preset authors_code."""
+    grid = grid_from_text(LAUNCH, deploy=[(1, 1), (3, 1), (5, 1), (5, 3)])
+    envs = {}
+    for preset in ("paper", "authors_code"):
+        config = WorldConfig.preset(preset, scout_radius=2, trash_mean=12, trash_std=0)
+        env = CleanupEnv(grid, config, n_envs=3)
+        env.reset([4, 5, 6])
+        envs[preset] = env
+    return grid, envs
+
+
+def launch_discs(grid, env):
+    """(E, H*W) water cells inside any vehicle's vision disc at its start cell."""
+    inside = np.zeros((env.n_envs, grid.n_cells), bool)
+    for e in range(env.n_envs):
+        for a, cell in enumerate(env.positions[e]):
+            r0, c0 = divmod(int(cell), grid.shape[1])
+            rows, cols = np.divmod(np.arange(grid.n_cells), grid.shape[1])
+            inside[e] |= (rows - r0) ** 2 + (cols - c0) ** 2 <= env.fleet.radius[a] ** 2
+    return inside & grid.mask_flat
+
+
+def test_spec_reset_covers_the_launch_discs_and_authors_code_does_not():
+    grid, envs = launch_envs()
+    spec, authors = envs["paper"], envs["authors_code"]
+    assert spec.config.cover_at_reset and not authors.config.cover_at_reset
+    discs = launch_discs(grid, spec)
+    assert discs.sum(1).min() > 4
+    np.testing.assert_array_equal(spec.belief.coverage[:, :-1], discs)
+    np.testing.assert_array_equal(spec.belief.covered_count, discs.sum(1))
+    assert not authors.belief.coverage.any() and (authors.belief.covered_count == 0).all()
+    # the rest of the reset is the same: starts, trash, and the launch discs fused into the model
+    np.testing.assert_array_equal(authors.positions, spec.positions)
+    np.testing.assert_array_equal(authors.truth_counts(), spec.truth_counts())
+    np.testing.assert_array_equal(authors.belief.model, spec.belief.model)
+    assert authors.belief.model.any(), "some trash lies in a launch disc (the model was fused)"
+    np.testing.assert_array_equal(authors.belief.trail, spec.belief.trail)
+    # the observation's channel 0 shows the difference: covered 0.5, uncovered water 1
+    ch0 = {k: env.observe().shared[:, 0].reshape(3, -1) for k, env in envs.items()}
+    assert (ch0["paper"][discs] == 0.5).all() and (ch0["authors_code"][discs] == 1.0).all()
+
+
+def test_authors_code_covers_from_the_first_step_and_rewards_the_launch_water():
+    grid, envs = launch_envs()
+    discs = launch_discs(grid, envs["paper"])
+    rewards = {}
+    for name, env in envs.items():
+        actions = np.full((3, 4), STAY)  # nobody moves: the discs are the launch discs again
+        rewards[name] = env.step(actions).rewards
+    spec, authors = envs["paper"], envs["authors_code"]
+    np.testing.assert_array_equal(authors.belief.coverage, spec.belief.coverage)
+    np.testing.assert_array_equal(authors.belief.coverage[:, :-1], discs)
+    scouts = spec.fleet.is_scout
+    # scouts earn c_beta for the launch water only under the authors' rule; cleaners alike
+    assert (rewards["authors_code"][:, scouts] > rewards["paper"][:, scouts]).all()
+    np.testing.assert_array_equal(rewards["authors_code"][:, ~scouts], rewards["paper"][:, ~scouts])
+
+
+def test_reset_rule_presets_and_their_one_setting():
+    authors = WorldConfig.preset("authors-code")
+    assert authors == WorldConfig.preset("authors_code") and not authors.cover_at_reset
+    assert WorldConfig.preset("paper").cover_at_reset and WorldConfig().cover_at_reset
+    assert WorldConfig.preset("authors_code", cover_at_reset=True) == WorldConfig.preset("paper")
+    assert authors.scout_radius == 4.0  # otherwise the paper world
+    with pytest.raises(ValueError, match="unknown preset 'authors'"):
+        WorldConfig.preset("authors")
+
+
+def test_authors_reset_rule_on_the_paper_maps(scenario_a, scenario_b):
+    """At reset on both paper maps: docs/world.md covers the 4 launch discs, the authors' code none."""
+    for grid in (scenario_a, scenario_b):
+        for preset, covered in (("paper", True), ("authors_code", False)):
+            env = CleanupEnv(grid, WorldConfig.preset(preset), n_envs=2, with_rewards=False)
+            env.reset([0, 1])
+            discs = launch_discs(grid, env)
+            assert discs.sum(1).min() > 30  # the discs near the quay overlap, partly on land
+            if covered:
+                np.testing.assert_array_equal(env.belief.coverage[:, :-1], discs)
+                np.testing.assert_array_equal(env.belief.covered_count, discs.sum(1))
+            else:
+                assert not env.belief.coverage.any() and not env.belief.covered_count.any()

@@ -1,4 +1,4 @@
-"""DDDQL: a dueling double deep Q-network per team with prioritized replay (SPEC.md).
+"""DDDQL: a dueling double deep Q-network per team with prioritized replay (docs/world.md, "DDDQL").
 
 features (egocentric multi-scale views) -> network (small dueling CNN) -> policy (masked
 greedy in Q) ; replay (sum-tree PER) + train (the loop) ; checkpoint (the file format).

@@ -43,7 +43,8 @@ class DDDQLPolicy(Policy):
     def act(self, state: FleetState) -> np.ndarray:
         with one_blas_thread():  # a decision runs on one CPU thread (torch's path too)
             q = self.q_values(state)
-            return state.decide(lambda agent, allowed, _t: pick_best(q[:, agent], allowed, self.rng))
+            rng = self.random_source(state)
+            return state.decide(lambda agent, allowed, _t: pick_best(q[:, agent], allowed, rng))
 
 
 class CheckpointPolicyFactory:
