@@ -8,26 +8,14 @@ AUTO.LOITER, GUIDED is AUTO.LOITER too, where PX4 takes DO_REPOSITION goto comma
 
 from __future__ import annotations
 
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .errors import ModeError
 
-ARDUPILOT_ROVER_MODES: dict[str, int] = {
-    "MANUAL": 0,
-    "ACRO": 1,
-    "STEERING": 3,
-    "HOLD": 4,
-    "LOITER": 5,
-    "FOLLOW": 6,
-    "SIMPLE": 7,
-    "DOCK": 8,
-    "CIRCLE": 9,
-    "AUTO": 10,
-    "RTL": 11,
-    "SMART_RTL": 12,
-    "GUIDED": 15,
-    "INITIALISING": 16,
-}
+# pymavlink's table (the simulated boats in sim/sitl use the same one)
+ARDUPILOT_ROVER_MODES: dict[str, int] = {name: number for number, name
+                                         in mavutil.mode_mapping_rover.items()}
 
 _PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6,
              "STABILIZED": 7}

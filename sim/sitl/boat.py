@@ -87,6 +87,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Self
 
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .autopilot_params import ParamTable
@@ -103,8 +104,12 @@ log = logging.getLogger(__name__)
 
 LOOPBACK = "127.0.0.1"
 
-MODES = {"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "AUTO": 10, "RTL": 11,
-         "SMART_RTL": 12, "GUIDED": 15, "INITIALISING": 16}
+# Rover's mode numbers: pymavlink's table, the one the bridge reads too (bridge/modes.py);
+# the boat models only these of them (others are refused, as a mode it cannot enter)
+MODELLED_MODES = ("MANUAL", "ACRO", "STEERING", "HOLD", "LOITER", "AUTO", "RTL", "SMART_RTL",
+                  "GUIDED", "INITIALISING")
+MODES = {name: number for number, name in mavutil.mode_mapping_rover.items()
+         if name in MODELLED_MODES}
 MODE_NAMES = {v: k for k, v in MODES.items()}
 _NEEDS_POSITION = {"LOITER", "AUTO", "RTL", "SMART_RTL", "GUIDED"}
 _AUTOPILOT_MODES = {"GUIDED", "AUTO", "RTL", "SMART_RTL", "LOITER"}  # base_mode GUIDED_ENABLED
