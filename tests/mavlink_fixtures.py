@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import functools
-import math
 import socket
 from collections.abc import AsyncIterator, Awaitable, Callable
 
@@ -20,7 +19,7 @@ from shapely.geometry import Point, Polygon
 from bridge import Bridge
 from bridge.link import encode, make_codec
 from sim.sitl.boat import SitlBoat
-from sim.sitl.boat_model import BoatParams
+from sim.sitl.boat_model import BoatParams, moved
 
 HOME = (43.46280, -3.80490)
 SPEEDUP = 20.0  # simulated seconds per wall second
@@ -33,9 +32,7 @@ PARAMS = BoatParams(cruise_speed_m_s=3.0, turn_rate_deg_s=60.0, accel_m_s2=1.0,
 
 def offset(point: tuple[float, float], north_m: float, east_m: float) -> tuple[float, float]:
     """The point ``north_m``/``east_m`` metres from ``point`` (lat, lon)."""
-    lat, lon = point
-    return (lat + math.degrees(north_m / 6_371_008.8),
-            lon + math.degrees(east_m / (6_371_008.8 * math.cos(math.radians(lat)))))
+    return moved(*point, north_m, east_m)
 
 
 def square(center: tuple[float, float], half_m: float) -> list[tuple[float, float]]:

@@ -18,9 +18,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from policies.evaluation import evaluate  # noqa: E402
-from sim import WorldConfig, load_grid  # noqa: E402
-from tests.conftest import ANCHOR_DIR  # noqa: E402
+from policies.evaluation import evaluate
+from sim import WorldConfig, load_grid
+from tests.conftest import ANCHOR_DIR
 
 GOLDEN = Path(__file__).parent / "golden" / "baselines.json"
 TINY = Path(__file__).parent / "golden" / "tiny_port.csv"
