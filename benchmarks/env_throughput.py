@@ -31,7 +31,9 @@ def measure(grid, n_envs: int, with_obs: bool, seconds: float) -> tuple[float, f
     env = CleanupEnv(grid, n_envs=n_envs, with_rewards=with_obs, history=with_obs)
     env.reset(np.arange(n_envs))
     rng = np.random.default_rng(0)
-    choose = lambda _a, allowed, _t: pick_random(allowed, rng)
+    def choose(_a, allowed, _t):
+        return pick_random(allowed, rng)
+
     env_time = total_time = 0.0
     steps = 0
     env.observe() if with_obs else None  # first touch of the buffers

@@ -109,7 +109,7 @@ class Chaos:
     def _guarded(self, target: Any, *args: Any) -> None:
         try:
             target(*args)
-        except Exception:  # noqa: BLE001 - an attacker that breaks is a bug of the benchmark
+        except Exception:
             self.counts["attacker crashed"] += 1
             traceback.print_exc()
 
@@ -197,7 +197,7 @@ async def soak(args: argparse.Namespace, out: Path) -> tuple[Any, Chaos, str | N
     report = None
     try:
         report = await simulate(site, options, mission_hook=chaos.start)
-    except Exception as exc:  # noqa: BLE001 - a crash is what this run exists to count
+    except Exception as exc:
         crash = f"{type(exc).__name__}: {exc}"
         traceback.print_exc()
     finally:

@@ -42,7 +42,7 @@ class MissionLog:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.durable = durable  # fsync every record: the resume state points into this file
-        self._file: IO[str] | None = open(self.path, "a" if _append else "w")  # noqa: SIM115
+        self._file: IO[str] | None = open(self.path, "a" if _append else "w")
         self.bytes_written = self._file.tell()
 
     @classmethod

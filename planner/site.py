@@ -405,7 +405,7 @@ def _plan_circle(circle: Any, n: int = 64) -> Polygon | None:
         return None
     az = np.linspace(0.0, 360.0, n, endpoint=False)
     lons, lats, _ = _GEOD.fwd(np.full(n, lon), np.full(n, lat), az, np.full(n, radius))
-    return Polygon(zip(lons, lats))
+    return Polygon(zip(lons, lats, strict=True))
 
 
 # -- UTM and the grid --------------------------------------------------------------------------

@@ -76,7 +76,7 @@ def _fleet_table(site: Site) -> list[str]:
         for v in site.vehicles
     ]
     widths = [max(len(r[i]) for r in (header, *rows)) for i in range(len(header))]
-    return ["  " + "  ".join(c.ljust(wd) for c, wd in zip(r, widths)).rstrip()
+    return ["  " + "  ".join(c.ljust(wd) for c, wd in zip(r, widths, strict=True)).rstrip()
             for r in (header, *rows)]
 
 

@@ -51,7 +51,7 @@ class EpisodeStreams:
         if len(self.generators) == 1:  # one episode (a field-style decision): no copies
             return self.generators[0].random((1, *rest))
         out = np.empty((len(self.generators), *rest))
-        for row, generator in zip(out, self.generators):
+        for row, generator in zip(out, self.generators, strict=True):
             generator.random(rest, out=row)
         return out
 

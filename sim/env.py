@@ -125,7 +125,7 @@ class CleanupEnv:
         if len(envs) == 0:
             return
         rngs = [episode_rng(s) for s in seeds]
-        for e, rng in zip(envs, rngs):
+        for e, rng in zip(envs, rngs, strict=True):
             self.positions[e] = rng.choice(self.starts, self.fleet.n, replace=False)
         self.trash.reset(envs, rngs)
         self.seeds[envs] = seeds

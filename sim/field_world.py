@@ -294,7 +294,7 @@ class FieldWorld:
         rc = self._pos[idx] + noise
         lat, lon = self.frame.cell_to_latlon(rc[:, 0], rc[:, 1])
         conf = cam.confidence(dist_m, camera_radius_m)
-        return [Detection(float(a), float(o), float(c)) for a, o, c in zip(lat, lon, conf)]
+        return [Detection(float(a), float(o), float(c)) for a, o, c in zip(lat, lon, conf, strict=True)]
 
     def collect(self, boat_lat: float, boat_lon: float, radius_m: float | None = None) -> int:
         """Remove the live items within ``radius_m`` (default half a cell) of a cleaner.

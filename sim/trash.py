@@ -125,7 +125,7 @@ class TrashField:
             noise = rng.uniform(-cfg.fluctuation, cfg.fluctuation, (cfg.episode_length, k, 2))
             drawn.append((source, items, wind, noise))
         self._ensure_capacity(max((len(d[1]) for d in drawn), default=0))
-        for e, (source, items, wind, noise) in zip(envs, drawn):
+        for e, (source, items, wind, noise) in zip(envs, drawn, strict=True):
             k = len(items)
             self.source[e], self.wind[e], self.total[e], self.remaining[e] = source, wind, k, k
             self.alive[e] = False

@@ -169,7 +169,7 @@ def test_lawn_mower_sweeps_back_and_forth_and_turns_at_walls() -> None:
     for _ in expected:
         advance(state, policy.act(state))
         path.append(state.grid.cell_of(state.positions[:, 0]))
-    for cell, expect in zip(path, expected):
+    for cell, expect in zip(path, expected, strict=True):
         np.testing.assert_array_equal(cell, np.tile(expect, (3, 1)))
 
 

@@ -73,11 +73,11 @@ def test_mode_tables() -> None:
 
 def test_fence_items_round_trip() -> None:
     outer, pier = square(HOME, 100), square(offset(HOME, 50, 50), 10)
-    fence = Fence(inclusions=[outer + [outer[0]]], exclusions=[pier])  # closed ring accepted
+    fence = Fence(inclusions=[[*outer, outer[0]]], exclusions=[pier])  # closed ring accepted
     items = fence_items(fence)
     assert len(items) == 8 and items[0].param1 == 4
     message = items[0].to_message(0, (1, 1), mavlink.MAV_MISSION_TYPE_FENCE)
-    back = fence_from_items([MissionItem.from_message(message)] + items[1:])
+    back = fence_from_items([MissionItem.from_message(message), *items[1:]])
     assert flat(back.inclusions[0]) == pytest.approx(flat(outer), abs=2e-7)
     assert flat(back.exclusions[0]) == pytest.approx(flat(pier), abs=2e-7)
     with pytest.raises(ValueError):

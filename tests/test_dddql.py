@@ -156,7 +156,7 @@ def test_move_hints_give_the_distance_to_known_trash_now_and_its_change_per_move
     rng = np.random.default_rng(2)
     _, w = scenario_b.shape
     checked = 0
-    for step in range(30):
+    for _step in range(30):
         env.step(env.state.decide(lambda _a, allowed, _t: pick_random(allowed, rng)))
         features = build_features(env.state, 150, scalar_set="move-hints")
         assert features.scalars.shape == (3, 4, SCALAR_SETS["move-hints"])

@@ -393,7 +393,7 @@ def test_key_files(tmp_path) -> None:
 
 
 def test_signing_policy_rejects_bad_keys_and_needs_one_to_require() -> None:
-    with pytest.raises(ValueError, match="system 3.*32 bytes, got 5"):
+    with pytest.raises(ValueError, match=r"system 3.*32 bytes, got 5"):
         SigningPolicy({3: b"short"})
     with pytest.raises(ValueError, match="require_signing needs a signing key"):
         Bridge(require_signing=True)

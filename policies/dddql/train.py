@@ -546,7 +546,7 @@ def drop_log_rows_after(log_csv: Path, elapsed: float) -> int:
                          f"damaged: repair or move it before resuming") from None
     if len(kept) < len(rows):
         with open(log_csv, "w", newline="") as fh:
-            csv.writer(fh).writerows([header] + kept)
+            csv.writer(fh).writerows([header, *kept])
     return len(rows) - len(kept)
 
 
@@ -568,7 +568,7 @@ def plot_learning_curve(log_csv: Path, png: Path) -> None:
     ax = fig.add_subplot()
     ax.plot(steps, recent, label="training episodes (last 200, with exploration)", alpha=0.6)
     if val:
-        ax.plot(*zip(*val), "o-", label="validation episodes (greedy in Q)")
+        ax.plot(*zip(*val, strict=True), "o-", label="validation episodes (greedy in Q)")
     ax.set_xlabel("env steps")
     ax.set_ylabel("PTC at episode end (%)")
     ax.set_ylim(0, 100)
