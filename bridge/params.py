@@ -18,11 +18,11 @@ import math
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .errors import ParamMissing, ParamNotSet
+from .mission_protocol import MissionPeer
 
 REQUEST_TIMEOUT_S = 0.5  # wall seconds before a read or set is sent again
 RETRIES = 4
@@ -33,15 +33,9 @@ _INT_TYPES = {
 }
 
 
-class ParamPeer(Protocol):
-    """What the parameter protocol needs from a vehicle (:class:`~bridge.vehicle.Vehicle`)."""
-
-    sysid: int
-    compid: int
-
-    def send(self, msg: mavlink.MAVLink_message) -> None: ...
-
-    def listen(self, *types: str) -> contextlib.AbstractContextManager[asyncio.Queue]: ...
+# What the parameter protocol needs from a vehicle is what the mission protocol needs: its ids,
+# send, and a queue of its messages by type (bridge.vehicle.Vehicle is one).
+ParamPeer = MissionPeer
 
 
 @dataclass(frozen=True)
