@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from bridge import ParamMissing, ParamValue, Vehicle
+from bridge.params import same_value
 
 log = logging.getLogger(__name__)
 
@@ -134,8 +135,8 @@ async def configure(boat: Vehicle, settings: list[Setting]) -> list[ParamChange]
         if current is None:
             continue
         wanted = setting.wanted(current)
-        now = current if current.value == wanted else await boat.set_param(current.name, wanted,
-                                                                           current)
+        holds = same_value(current.value, wanted, current.param_type)
+        now = current if holds else await boat.set_param(current.name, wanted, current)
         changes.append(ParamChange(current.name, current.value, now.value))
     return changes
 
@@ -144,5 +145,5 @@ async def restore(boat: Vehicle, originals: dict[str, float]) -> None:
     """Put each parameter back to the value the mission found (read back like any set)."""
     for name, value in originals.items():
         current = await boat.get_param(name)
-        if current.value != value:
+        if not same_value(current.value, value, current.param_type):
             await boat.set_param(name, value, current)

@@ -102,10 +102,10 @@ class Mission:
         self.steps_done = resume.steps_done if resume else 0
         # each boat's autopilot parameters as the first run found them (vehicle id -> name ->
         # value): a resumed run reads back its own settings, so it keeps the first run's
-        self.autopilot_originals: dict[str, dict[str, float]] = dict(
-            resume.meta.get("autopilot_originals", {})) if resume else {}
+        self.autopilot_originals: dict[str, dict[str, float]] = {}
         if resume is not None:
             resume.check_site(site.name, list(site.vehicle_ids))
+            self.autopilot_originals = resume.autopilot_originals()
             resume.restore_belief(core.belief)
             core.step = resume.steps_done
             self.rejected.update(resume.rejected)

@@ -119,6 +119,22 @@ class MissionState:
             raise MissionStateError(f"{path}: expected {expected} ({type(exc).__name__}: "
                                     f"{exc}); not resuming") from None
 
+    def autopilot_originals(self) -> dict[str, dict[str, float]]:
+        """Each boat's autopilot parameters as the first run found them (vehicle id -> name ->
+        value), for restoring at the end; MissionStateError when the saved table is not that
+        (the names are sent to the autopilots, so nothing else may get through)."""
+        saved = self.meta.get("autopilot_originals", {})
+        expected = ("{vehicle id: {parameter name of 1-16 ASCII characters: finite number}}, "
+                    "as a mission saves it")
+        if not isinstance(saved, dict) or not all(
+                isinstance(vehicle, str) and isinstance(table, dict)
+                and all(_param_entry(name, value) for name, value in table.items())
+                for vehicle, table in saved.items()):
+            raise MissionStateError(f"the saved state's autopilot_originals is not {expected}; "
+                                    "not resuming")
+        return {vehicle: {name: float(value) for name, value in table.items()}
+                for vehicle, table in saved.items()}
+
     def check_site(self, site_name: str, vehicle_ids: list[str]) -> None:
         """MissionStateError unless the state was saved by a mission of this site and fleet
         (a belief of the same shape from another site would be restored silently)."""
@@ -127,6 +143,12 @@ class MissionState:
             raise MissionStateError(
                 f"the saved state is of site {saved[0]!r} with vehicles {saved[1]}, this "
                 f"mission is {site_name!r} with {list(vehicle_ids)}: resume with that site file")
+
+
+def _param_entry(name: object, value: object) -> bool:
+    return (isinstance(name, str) and 0 < len(name) <= 16 and name.isascii()
+            and isinstance(value, int | float) and not isinstance(value, bool)
+            and bool(np.isfinite(value)))
 
 
 def open_run_log(folder: Path, state: MissionState | None) -> MissionLog:

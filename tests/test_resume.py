@@ -158,3 +158,21 @@ def test_a_damaged_or_foreign_state_is_refused_saying_why(tmp_path):
     state.check_site("test-pond", ["scout-1", "scout-2"])
     with pytest.raises(MissionStateError, match="resume with that site file"):
         state.check_site("plymouth-sound", ["scout-1", "scout-2"])
+
+
+@pytest.mark.parametrize("saved", [
+    "junk", {"scout-1": "junk"}, {"scout-1": {"A" * 40: 1.0}}, {"scout-1": {"WP_SPEED": "x"}},
+    {"scout-1": {"WP_SPEED": float("nan")}}, {"scout-1": {"WP_SPEED": True}},
+])
+def test_saved_autopilot_originals_that_are_not_a_parameter_table_are_refused(saved):
+    """The names and values go to the autopilots at the end of a resumed mission: a damaged
+    or forged state must stop at the resume, in one line, not crash the shutdown."""
+    from planner.mission_state import MissionStateError
+
+    state = MissionState(steps_done=1, runs=[], log_bytes=0, belief={}, belief_head=0,
+                         meta={"autopilot_originals": saved})
+    with pytest.raises(MissionStateError, match="autopilot_originals"):
+        state.autopilot_originals()
+    good = MissionState(steps_done=1, runs=[], log_bytes=0, belief={}, belief_head=0,
+                        meta={"autopilot_originals": {"scout-1": {"WP_SPEED": 5}}})
+    assert good.autopilot_originals() == {"scout-1": {"WP_SPEED": 5.0}}
