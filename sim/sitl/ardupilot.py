@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
 import logging
 import os
 import signal
@@ -43,7 +42,7 @@ from typing import IO, Self
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .boat import signing_timestamp_now
+from .boat import signature, signing_timestamp_now
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +151,7 @@ def signed_with(key: bytes, frame: bytes | bytearray) -> bool:
     if len(frame) < 13 or frame[0] != mavlink.PROTOCOL_MARKER_V2 \
             or not frame[2] & mavlink.MAVLINK_IFLAG_SIGNED:
         return False
-    return hashlib.sha256(key + bytes(frame[:-6])).digest()[:6] == bytes(frame[-6:])
+    return signature(key, frame) == bytes(frame[-6:])
 
 
 # -- one boat -----------------------------------------------------------------------------------

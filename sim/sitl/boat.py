@@ -177,6 +177,11 @@ def signing_timestamp_now() -> int:
     return int((time.time() - _SIGNING_EPOCH) * 100_000)
 
 
+def signature(key: bytes, frame: bytes | bytearray) -> bytes:
+    """The 6-byte MAVLink 2 signature ``key`` gives a signed frame (everything before it)."""
+    return hashlib.sha256(key + bytes(frame[:-6])).digest()[:6]
+
+
 @dataclass
 class _Peer:
     """Somebody we talk to: its own parser, and how to send it bytes."""
@@ -195,8 +200,7 @@ class _Codec(mavlink.MAVLink):
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         signing = self.signing
-        digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
-        if digest != bytes(msgbuf[-6:]):
+        if signature(signing.secret_key, msgbuf) != bytes(msgbuf[-6:]):
             self._failed = "bad signature"
             return False
         stream = (msgbuf[-13], srcSystem, srcComponent)
