@@ -142,7 +142,7 @@ class Chaos:
 
     def _stranger(self, fleet: Any) -> None:
         config = BusConfig(mode="client", connect=fleet.endpoints, site=fleet.site.name,
-                           prefix=fleet.site.key_prefix)
+                           key_prefix=fleet.site.key_prefix)
         while not self.stop.is_set():
             try:
                 self.sessions.append(open_session(config))

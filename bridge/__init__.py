@@ -34,11 +34,12 @@ if TYPE_CHECKING:
         VehicleNotFound,
         WrongMode,
     )
+    from .geo import distance_m
     from .link import Link
     from .mission_protocol import Fence, MissionItem
     from .params import ParamValue
     from .signing import SigningPolicy, generate_signing_key, load_signing_key, passphrase_key
-    from .telemetry import Telemetry, distance_m
+    from .telemetry import Telemetry
     from .transport import Address, parse_address
     from .vehicle import Area, StatusText, StreamRates, Vehicle
 
@@ -55,7 +56,8 @@ _MODULE_OF = {
         "params": ("ParamValue",),
         "signing": ("SigningPolicy", "generate_signing_key", "load_signing_key",
                     "passphrase_key"),
-        "telemetry": ("Telemetry", "distance_m"),
+        "geo": ("distance_m",),
+        "telemetry": ("Telemetry",),
         "transport": ("Address", "parse_address"),
         "vehicle": ("Area", "StatusText", "StreamRates", "Vehicle"),
     }.items()

@@ -24,7 +24,7 @@ every 10 s. A background task that dies is logged with its traceback and kept in
 
 Typical use::
 
-    async with Bridge(area=site.water_area) as bridge:
+    async with Bridge(area=site.fence) as bridge:
         await bridge.add_link("udpin:127.0.0.1:14550")
         boat = await bridge.wait_vehicle(1)
         await boat.wait_ready_to_arm()
@@ -168,9 +168,9 @@ class Bridge:
 
     def _task_done(self, task: asyncio.Task) -> None:
         self._tasks.discard(task)
-        if task.cancelled() or task.exception() is None:
+        if task.cancelled() or (exc := task.exception()) is None:
             return  # cancelled on close, or finished its job
-        self._fail(task.get_name(), task.exception())
+        self._fail(task.get_name(), exc)
 
     def _fail(self, name: str, exc: BaseException) -> None:
         log.error("bridge task %r died", name, exc_info=exc)

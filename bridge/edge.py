@@ -19,6 +19,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -42,7 +43,8 @@ class Rule:
     problem: str = "out of range"
 
 
-def _within(low: float, high: float, *also: int) -> Callable[[object], bool]:
+def _within(low: float, high: float, *also: int) -> Callable[[Any], bool]:
+    # any wire value: one of a kind that does not compare raises TypeError, which check() drops
     return lambda v: low <= v <= high or v in also
 
 

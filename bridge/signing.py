@@ -28,7 +28,7 @@ import os
 import secrets
 import string
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -164,7 +164,7 @@ class SigningPolicy:
         """Whether any key is configured."""
         return self._fleet is not None or any(k is not None for k in self._keys.values())
 
-    def outgoing_keys(self) -> list[bytes | None]:
+    def outgoing_keys(self) -> Sequence[bytes | None]:
         """The keys to sign a frame with when we do not know who will read it (a heartbeat
         to a peer no vehicle has spoken from yet): each distinct key, or unsigned when none.
         An autopilot without a key reads signed frames too, so unsigned is never needed

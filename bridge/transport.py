@@ -28,6 +28,7 @@ from abc import ABC, abstractmethod
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass
+from typing import Any, cast
 
 from .errors import TransportError
 
@@ -104,10 +105,10 @@ class Transport(ABC):
     def _watch(self, task: asyncio.Task) -> asyncio.Task:
         """Report ``task`` to ``on_failure`` if it dies of anything but cancellation."""
         def done(t: asyncio.Task) -> None:
-            if t.cancelled() or t.exception() is None:
+            if t.cancelled() or (exc := t.exception()) is None:
                 return
             if self.on_failure is not None:
-                self.on_failure(t.get_name(), t.exception())
+                self.on_failure(t.get_name(), exc)
             else:
                 log.error("%s: task %s died", self.address, t.get_name(), exc_info=t.exception())
         task.add_done_callback(done)
@@ -198,7 +199,8 @@ class _UdpTransport(Transport):
             return
         targets = [peer] if peer is not None else list(self._peers)
         for target in targets:
-            self._sock.sendto(data, target)
+            # a UDP peer is the (host, port) address on_data reported it as
+            self._sock.sendto(data, cast(tuple[str, int], target))
 
     async def close(self) -> None:
         if self._sock is not None:
@@ -265,6 +267,7 @@ class _TcpClient(Transport):
     async def _run(self) -> None:
         attempt = 0
         while True:
+            assert self._reader is not None  # _run starts once open has connected
             try:
                 await _pump(self._reader, self._peer, self._on_data)
             except (OSError, asyncio.IncompleteReadError) as exc:
@@ -307,7 +310,7 @@ class _TcpServer(Transport):
     def __init__(self, address: Address, on_data: DataCallback) -> None:
         super().__init__(address, on_data)
         self._server: asyncio.Server | None = None
-        self._clients: dict[int, _StreamPeer] = {}
+        self._clients: dict[Peer, _StreamPeer] = {}  # by peer id (an int from _ids)
         self._ids = itertools.count()
 
     async def open(self) -> None:
@@ -362,7 +365,7 @@ class _SerialTransport(Transport):
 
     def __init__(self, address: Address, on_data: DataCallback) -> None:
         super().__init__(address, on_data)
-        self._port = None
+        self._port: Any = None  # a serial.Serial while open (pyserial is optional, untyped)
         self._out: queue.Queue[bytes | None] = queue.Queue()
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()

@@ -32,10 +32,11 @@ from .errors import (
     VehicleLost,
     WrongMode,
 )
+from .geo import distance_m
 from .link import Link
 from .modes import mode_number, same_mode
 from .signing import SigningPolicy, check_key, is_signed, timestamp_now
-from .telemetry import Telemetry, distance_m, fold
+from .telemetry import Telemetry, fold
 from .transport import Peer
 
 T = TypeVar("T")
@@ -406,6 +407,7 @@ class Vehicle:
         """
         number = mode_number(self.autopilot, name)
         flag = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        params: tuple[int, ...]
         if self.is_px4:  # PX4 reads main mode and sub mode as separate params
             params = (flag, (number >> 16) & 0xFF, (number >> 24) & 0xFF)
         else:
@@ -569,7 +571,10 @@ class Vehicle:
                            timeout: float = 60.0) -> Telemetry:
         """Wait until the reported position is within ``radius_m`` of (lat, lon)."""
         def near(s: Telemetry) -> bool:
-            return s.has_position and distance_m(s.lat, s.lon, lat, lon) <= radius_m
+            if not s.has_position:
+                return False
+            assert s.lat is not None and s.lon is not None  # has_position says both are set
+            return distance_m(s.lat, s.lon, lat, lon) <= radius_m
 
         return await self.wait_for(near, timeout, f"within {radius_m} m of {lat}, {lon}")
 

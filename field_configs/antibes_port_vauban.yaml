@@ -84,7 +84,7 @@ mission:
 zenoh:
   mode: peer
   # the planner listens here; boats and viewers connect to it (or list a field router
-  # under endpoints, which the planner connects to)
+  # under connect, which the planner connects to)
   listen: ["tcp/127.0.0.1:7447"]
   key_prefix: trashfleet/antibes-port-vauban
 

@@ -120,6 +120,7 @@ async def _current(boat: Vehicle, setting: Setting) -> ParamValue | None:
         except ParamMissing as exc:
             missing = exc
     if setting.required:
+        assert missing is not None  # a setting names at least one parameter
         raise ParamMissing(boat.sysid, " or ".join(setting.names), missing.timeout) from None
     log.warning("system %d has no %s; %s is left to its defaults", boat.sysid,
                 " / ".join(setting.names), setting.why)

@@ -80,6 +80,7 @@ class ZenohBus:
         """Attach to an open session; call from inside the running event loop. ``inbox``:
         one with other limits or a test clock (default: the documented limits)."""
         self.session, self.config = session, config
+        assert config.key_prefix is not None  # BusConfig's validator always sets it
         self.keys = BusKeys(config.key_prefix)
         self.inbox = inbox if inbox is not None else DetectionInbox()
         self._undecodable: Counter[str] = Counter()  # by MessageError.reason
@@ -123,7 +124,7 @@ class ZenohBus:
         """Whether zenoh knows of any subscriber to ``topic`` right now."""
         # matching_status is a MatchingStatus object (always truthy), not the bool the
         # zenoh 1.x stubs announce: the answer is its .matching.
-        return self._publishers[topic].matching_status.matching
+        return self._publishers[topic].matching_status.matching  # type: ignore[attr-defined]
 
     def latest_payload(self, topic: Topic) -> bytes | None:
         """The bytes last published on ``topic`` (what a late joiner's query gets)."""
@@ -240,7 +241,10 @@ class ZenohBus:
         await asyncio.to_thread(self._close_blocking)
 
     def _close_blocking(self) -> None:
-        for entity in (self._subscriber, *self._queryables, *self._publishers.values()):
+        # named: the three kinds' join is object, though each has undeclare()
+        entities: tuple[zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.Publisher, ...] = (
+            self._subscriber, *self._queryables, *self._publishers.values())
+        for entity in entities:
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
         if self._owns_session:

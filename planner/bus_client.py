@@ -46,7 +46,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, Literal, Protocol, Self, TypeVar
 
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
+from pydantic import ConfigDict, TypeAdapter, model_validator
 
 from bridge.reject_log import RejectLog
 from planner.bus_security import BusSecurity, apply_security
@@ -62,7 +62,7 @@ from planner.messages import (
     new_run_id,
     order_key,
 )
-from planner.site_schema import KeyPrefix, Name, ZenohEndpoint, endpoint_is_local
+from planner.site_schema import KeyPrefix, Name, ZenohConfig
 
 log = logging.getLogger(__name__)
 
@@ -73,61 +73,29 @@ _M = TypeVar("_M", ModelMsg, PlanMsg, FleetMsg)
 
 
 # -- configuration -------------------------------------------------------------------------------
-class BusConfig(BaseModel):
-    """How to join the Zenoh network, validated.
+class BusConfig(ZenohConfig):
+    """A session's settings: the network part of a site (:class:`ZenohConfig`, whose rules
+    apply), plus who this node is on the bus (credentials, TLS, the router's ACL; see
+    :mod:`planner.bus_security`). ``key_prefix`` is always set: the configured prefix, or
+    ``trashfleet/<site>``."""
 
-    ``mode`` is zenoh's: ``peer`` (default; tests and single-host runs), ``client`` (connects
-    to a router, never listens), or ``router`` (serves as the router; there is no separate
-    zenohd here). Endpoints are zenoh locators such as ``tcp/127.0.0.1:7447``.
+    model_config = ConfigDict(strict=False)
 
-    ``allow_remote=True`` is for field routers and boats on a real network: it permits listen
-    endpoints beyond loopback and the two scouting switches. Keep it off everywhere else.
-    """
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    mode: Literal["peer", "client", "router"] = "peer"
-    listen: list[ZenohEndpoint] = Field(default_factory=list)
-    connect: list[ZenohEndpoint] = Field(default_factory=list)
     site: Name = "site"
-    prefix: KeyPrefix | None = None
-    allow_remote: bool = False
-    multicast_scouting: bool = False
-    gossip_scouting: bool = False
-    # Who this node is on the bus (credentials, TLS, the router's ACL); see bus_security.
     security: BusSecurity | None = None
 
-    @property
-    def key_prefix(self) -> str:
-        """The configured prefix, or ``trashfleet/<site>``."""
-        return self.prefix or f"trashfleet/{self.site}"
-
     @model_validator(mode="after")
-    def _check_network(self) -> BusConfig:
-        if self.mode == "client" and not self.connect:
-            raise ValueError("mode 'client' needs at least one connect endpoint (a router)")
-        if self.mode == "client" and self.listen:
-            raise ValueError("mode 'client' does not listen: leave listen empty")
-        if not self.allow_remote:
-            remote = [e for e in self.listen if not endpoint_is_local(e)]
-            if remote:
-                raise ValueError(
-                    f"listen endpoints {remote} are not loopback (expected e.g. "
-                    "'tcp/127.0.0.1:7447'); set allow_remote=True only on a field router")
-            if self.multicast_scouting or self.gossip_scouting:
-                raise ValueError("scouting reaches beyond this host: it needs allow_remote=True")
+    def _resolve_prefix(self) -> Self:
+        if self.key_prefix is None:  # frozen: set once, here, by the one prefix rule
+            object.__setattr__(self, "key_prefix", self.prefix_for(self.site))
         return self
 
     @classmethod
     def from_site(cls, site: Any, **overrides: Any) -> BusConfig:
         """From a loaded :class:`planner.site.Site` (its ``zenoh:`` section); ``overrides``
         win, e.g. ``allow_remote=True`` on a field router."""
-        z = site.zenoh
-        fields: dict[str, Any] = {
-            "mode": z.mode, "listen": list(z.listen), "connect": list(z.endpoints),
-            "site": site.name, "prefix": site.key_prefix, "multicast_scouting": z.scouting,
-            "allow_remote": z.allow_remote}
-        return cls(**{**fields, **overrides})
+        fields = site.zenoh.model_dump(exclude={"credentials"})
+        return cls(**{**fields, "site": site.name, "key_prefix": site.key_prefix, **overrides})
 
 
 def zenoh_config(config: BusConfig) -> zenoh.Config:
@@ -407,7 +375,8 @@ class DetectionPublisher:
     @property
     def matched(self) -> bool:
         """Whether zenoh knows of a subscriber (the planner) right now."""
-        return self._publisher.matching_status.matching
+        # zenoh 1.x stubs type matching_status as bool; it is a MatchingStatus (see bus.py)
+        return self._publisher.matching_status.matching  # type: ignore[attr-defined]
 
     def publish(self, points: Iterable[PointLike], stamp: float | None = None) -> DetectionMsg:
         """Publish one frame's detections (``(lat, lon, confidence)`` tuples, mappings or

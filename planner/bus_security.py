@@ -282,13 +282,15 @@ def generate_credentials(folder: Path, prefix: str, vehicle_ids: Sequence[str], 
     """
     folder = Path(folder)
     keys = _check_ids(prefix, vehicle_ids, viewers)
-    users = ([(PLANNER_USER, "planner", None)]
-             + [(boat_user(v), "boat", v) for v in keys]
-             + [(v, "viewer", None) for v in viewers])
+    users: list[tuple[str, Role, str | None]] = [
+        (PLANNER_USER, "planner", None),
+        *[(boat_user(v), "boat", v) for v in keys],
+        *[(v, "viewer", None) for v in viewers]]
     passwords = {u: secrets.token_urlsafe(24) for u, _, _ in users}
     dictionary = folder / "router.dict"
     _write_private(dictionary, "".join(f"{u}:{passwords[u]}\n" for u in passwords))
-    ca_file, certs = None, {}
+    ca_file: Path | None = None
+    certs: dict[str, tuple[Path, Path]] = {}
     if tls:
         ca_file, certs = _write_tls(folder / "tls", [u for u, _, _ in users], router_hosts,
                                     valid_days)
@@ -530,6 +532,7 @@ def apply_security(conf: zenoh.Config, config: BusConfig) -> zenoh.Config:
             "verify_name_on_connect": True})
     if mission is not None and security.acl:
         viewers = [e.user for e in mission.users if e.role == "viewer"]
+        assert config.key_prefix is not None  # BusConfig's validator always sets it
         _insert(conf, "access_control", acl_config(
             config.key_prefix, mission.vehicles, planner_user=user.user, viewers=viewers,
             require_certificates=user.tls))

@@ -16,20 +16,12 @@ import numpy as np
 
 from policies.base import Policy
 from sim import FleetState, SharedBelief
+from sim.detection import Detection
 from sim.moves import MoveTables, apply_moves
 
 from .site import Site
 
 MIN_CONFIDENCE = 0.5  # detections below this are not trusted into the model
-
-
-@dataclass
-class Detection:
-    """One item a boat's camera reports (WGS84 degrees, confidence in [0, 1])."""
-
-    lat: float
-    lon: float
-    confidence: float = 1.0
 
 
 @dataclass
@@ -80,7 +72,7 @@ class PlannerCore:
         trusted = finite & (confidence >= self.min_confidence)
         rows, cols = self.site.geo.latlon_to_cell(np.where(finite, lat, 0.0), np.where(finite, lon, 0.0))
         inside = trusted & (rows >= 0)
-        inside[inside] = np.asarray(self.site.area_contains(lat[inside], lon[inside]), bool)
+        inside[inside] = np.asarray(self.site.fence.contains(lat[inside], lon[inside]), bool)
         rejected.update({"not finite": int((~finite).sum()),
                          "low confidence": int((finite & ~trusted).sum()),
                          "outside water area": int((trusted & ~inside).sum())})
@@ -122,7 +114,7 @@ class PlannerCore:
         rows, cols = np.divmod(targets, self.grid.shape[1])
         lat, lon = self.site.geo.cell_to_latlon(rows, cols)
         out = np.stack([np.asarray(lat, float), np.asarray(lon, float)], axis=1)
-        refused = [i for i in range(len(targets)) if not self.site.area_contains(*out[i])]
+        refused = [i for i in range(len(targets)) if not self.site.fence.contains(*out[i])]
         for i in refused:  # a water cell whose centre lies a hair outside the polygon: hold
             targets[i] = cells[i]
             out[i] = self.site.geo.cell_to_latlon(*divmod(int(cells[i]), self.grid.shape[1]))

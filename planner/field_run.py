@@ -27,7 +27,7 @@ async def run_mission(site: Site, out: Path, steps: int | None = None,
     core = PlannerCore(site, site_policy(site))
     with open_run_log(out, state) as mission_log:
         bus_config = BusConfig.from_site(site, security=planner_security(site))
-        bridge = Bridge(area=site.water_area, signing=site.signing_keys or None,
+        bridge = Bridge(area=site.fence, signing=site.signing_keys or None,
                         require_signing=site.require_signing)
         async with ZenohBus.open(bus_config) as bus, bridge:
             options = MissionOptions(steps=steps, speedup=speedup, state_dir=out)

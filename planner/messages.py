@@ -39,6 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from pydantic.fields import FieldInfo
 
 from planner.site_schema import Name
+from sim.team import TeamName
 
 MODEL_SCHEMA: Final = "trashfleet.model/1"
 PLAN_SCHEMA: Final = "trashfleet.plan/1"
@@ -100,7 +101,6 @@ class _FieldProblem(ValueError):
 Lat = Annotated[float, Field(ge=-90.0, le=90.0)]
 Lon = Annotated[float, Field(ge=-180.0, le=180.0)]
 Node = Annotated[list[Annotated[int, Field(ge=0)]], Len(2, 2)]
-Team = Literal["scout", "cleaner"]
 Bit = Annotated[int, Field(ge=0, le=1)]
 Count = Annotated[int, Field(ge=0)]
 UnixTime = Annotated[float, Field(ge=0.0)]
@@ -288,7 +288,7 @@ class PlanTarget(BaseModel):
     model_config = ConfigDict(frozen=True, extra="ignore", allow_inf_nan=False)
 
     vehicle: Name = Field(description=_VEHICLE)
-    team: Team = Field(description=_TEAM)
+    team: TeamName = Field(description=_TEAM)
     node: Node = Field(description="the target " + _NODE)
     lat: Lat = Field(description="the target's " + _LAT)
     lon: Lon = Field(description="the target's " + _LON)
@@ -323,7 +323,7 @@ class VehicleStatus(BaseModel):
     model_config = ConfigDict(frozen=True, extra="ignore", allow_inf_nan=False)
 
     vehicle: Name = Field(description=_VEHICLE)
-    team: Team = Field(description=_TEAM)
+    team: TeamName = Field(description=_TEAM)
     connected: bool = Field(description="true while the boat's link is up, a boolean")
     lost: bool = Field(description="true once the boat is given up (its node freed), a boolean")
     lat: Lat | None = Field(description="the boat's last known " + _LAT + ", or null")

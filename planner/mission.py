@@ -33,10 +33,11 @@ from typing import Any
 import numpy as np
 
 from bridge import Bridge, BridgeError, CommandRefused, ModeError, Vehicle, distance_m
+from sim.detection import Detection
 
 from . import autopilot_setup
 from .bus import ZenohBus
-from .core import Detection, PlannerCore, StepPlan
+from .core import PlannerCore, StepPlan
 from .messages import FleetMsg, GridInfo, ModelMsg, PlanMsg, PlanTarget, Run, VehicleStatus
 from .mission_log import MissionLog
 from .mission_state import MissionState, model_digest
@@ -229,7 +230,9 @@ class Mission:
             await asyncio.gather(flying, failed, return_exceptions=True)
         if flying.done() and not flying.cancelled():
             return flying.result()
-        raise failed.exception()
+        exc = failed.exception()
+        assert exc is not None  # wait_failure ends only by raising BackgroundTaskFailed
+        raise exc
 
     async def step(self) -> StepPlan:
         """One planning step, start to arrival, logged and saved."""
@@ -336,7 +339,7 @@ class Mission:
         radius = self.options.arrive_fraction * self.site.cell_size_m
         deadline = time.monotonic() + self.site.step_timeout_s / self.options.speedup
         while time.monotonic() < deadline:
-            if all(self._near(i, plan, radius) for i in np.flatnonzero(sent)):
+            if all(self._near(int(i), plan, radius) for i in np.flatnonzero(sent)):
                 return True
             await asyncio.sleep(self.options.poll_s)
         return False
@@ -346,6 +349,7 @@ class Mission:
         s = boat.state
         if boat.lost or s.lat is None:
             return True  # nothing to wait for: it is out of the plan from the next step
+        assert s.lon is not None  # a position report sets lat and lon together
         return distance_m(s.lat, s.lon, *plan.target_latlon[i]) <= radius
 
     async def _finish(self, reason: str) -> None:

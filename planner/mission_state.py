@@ -83,7 +83,8 @@ class MissionState:
         arrays = {f"belief.{k}": v for k, v in self.belief.items()}
         arrays.update({f"extra.{k}": np.asarray(v) for k, v in self.extras.items()})
         with open(tmp, "wb") as f:
-            np.savez(f, header=np.array(json.dumps(header)), **arrays)
+            # numpy's stub: **kwds also match savez's allow_pickle: bool, so any dict is refused
+            np.savez(f, header=np.array(json.dumps(header)), **arrays)  # type: ignore[arg-type]
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

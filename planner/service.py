@@ -81,7 +81,7 @@ def configure_logging(folder: Path, level: str = "WARNING") -> Path:
     file.setLevel(min(logging.getLevelName(level.upper()), logging.INFO))
     for handler in (console, file):
         handler.setFormatter(logging.Formatter(_FORMAT))
-        handler._trashfleet = True  # type: ignore[attr-defined]
+        handler._trashfleet = True  # type: ignore[union-attr]  # our marker (see above)
         root.addHandler(handler)
     root.setLevel(min(h.level for h in (console, file)))
     return path

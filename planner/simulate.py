@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol, cast
 
 import numpy as np
 
@@ -28,10 +28,11 @@ from sim.metrics import mse_paper, mse_plain
 from sim.sitl.ardupilot import ArduPilotBoat, resolve_ardurover
 from sim.sitl.boat import SitlBoat
 from sim.sitl.boat_model import BoatParams
+from sim.team import Team
 
 from .bus import ZenohBus
 from .bus_client import BusConfig, DetectionPublisher, open_session
-from .bus_security import BusCredentials, BusSecurity, generate_credentials
+from .bus_security import BusCredentials, BusSecurity, Role, generate_credentials
 from .core import PlannerCore
 from .mission import Mission, MissionOptions, MissionResult
 from .mission_state import MissionState, MissionStateError, open_run_log
@@ -185,14 +186,14 @@ class SimulatedFleet:
         old.close()
         return old.run, self._publishers[index].run
 
-    def open_client(self, role: str = "viewer", vehicle: str | None = None) -> Any:
+    def open_client(self, role: Role = "viewer", vehicle: str | None = None) -> Any:
         """A Zenoh session connected to the planner as ``role`` (blocking; the caller closes
         it). With the mission's credentials it logs in as that role; without, as anyone."""
         security = (None if self.credentials is None
                     else BusSecurity.for_role(self.credentials, role, vehicle=vehicle))
-        mode = "client" if security is not None else "peer"
+        mode: Literal["client", "peer"] = "client" if security is not None else "peer"
         return open_session(BusConfig(mode=mode, connect=self.endpoints, site=self.site.name,
-                                      prefix=self.site.key_prefix, security=security))
+                                      key_prefix=self.site.key_prefix, security=security))
 
     async def _cameras(self) -> None:
         """Drift the trash, collect under cleaners and publish each boat's camera frame."""
@@ -205,7 +206,7 @@ class SimulatedFleet:
             last = now
             for v, boat, pub in zip(self.site.vehicles, self.boats, self._publishers, strict=True):
                 lat, lon = boat.position
-                if v.team == "cleaner":
+                if v.team == Team.CLEANER.label:
                     self.world.collect(lat, lon)
                 if boat.link_up:  # out of radio range: no camera frames either
                     pub.publish(self.world.detect(lat, lon, v.camera_radius_m, self.rng))
@@ -215,7 +216,8 @@ class SimulatedFleet:
         if self._start_positions is not None:
             return self._start_positions[i]
         r, c = self.site.deploy_cells[i]
-        return tuple(float(x) for x in self.site.geo.cell_to_latlon(r, c))
+        # cell_to_latlon gives the (lat, lon) pair
+        return cast(tuple[float, float], tuple(float(x) for x in self.site.geo.cell_to_latlon(r, c)))
 
     def snapshot(self) -> dict[str, np.ndarray]:
         """The simulated world for the mission state: trash, camera noise stream, boats."""
@@ -285,7 +287,7 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
     result: MissionResult | None = None
     try:
         with open_run_log(out, state) as mission_log:
-            bridge = Bridge(area=site.water_area, signing=key, require_signing=key is not None)
+            bridge = Bridge(area=site.fence, signing=key, require_signing=key is not None)
             async with ZenohBus.open(bus_config) as bus, bridge:
                 try:
                     await fleet.start()  # in the try: a boat that fails to start stops the rest

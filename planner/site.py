@@ -40,8 +40,10 @@ from shapely.geometry import MultiPolygon, Polygon, shape
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
-from sim.config import CLEANER, SCOUT, Fleet
+from policies.registry import PolicyRef, parse_policy_ref
+from sim.config import Fleet
 from sim.grid import Grid
+from sim.team import TEAM_LABELS, Team
 
 from .site_memory import (
     MEMORY_LIMIT_ENV,
@@ -54,18 +56,16 @@ from .site_memory import (
     smallest_cell_size,
 )
 from .site_schema import (
-    SHIPPED_PREFIX,
     AreaConfig,
     DeployConfig,
     PolicyConfig,
     SiteConfig,
     ZenohConfig,
-    is_checkpoint_ref,
 )
 
 DEFAULT_SITE_FILE = "plymouth_sound.yaml"
-TEAM_CODES = {"scout": SCOUT, "cleaner": CLEANER}
-DEFAULT_CELLS_PER_STEP = {"scout": 2, "cleaner": 1}  # the paper's speeds
+DEFAULT_POLICY = "greedy"  # what a team runs when the site names no policy
+DEFAULT_CELLS_PER_STEP = {Team.SCOUT.label: 2, Team.CLEANER.label: 1}  # the paper's speeds
 MAX_GRID_CELLS = 1_000_000  # a bigger grid is almost surely a typo (cell size, swapped lon/lat)
 MAX_SPAN_DEG = 3.0  # keeps the area well inside one UTM zone's validity
 
@@ -589,10 +589,6 @@ class SiteGrid:
     def _water_centres(self) -> tuple[np.ndarray, np.ndarray]:
         return self.cell_to_utm(self._water_cells[:, 0], self._water_cells[:, 1])
 
-    def contains(self, lat: Any, lon: Any) -> Any:
-        """Inside the water area and outside every hole (same as ``fence.contains``)."""
-        return self.fence.contains(lat, lon)
-
     def grid(self, deploy_cells: np.ndarray | None = None) -> Grid:
         """The simulator's :class:`sim.grid.Grid` for this mask."""
         deploy = np.zeros((0, 2), np.int64) if deploy_cells is None else deploy_cells
@@ -622,17 +618,8 @@ class Vehicle:
     radius_cells: float
 
     @property
-    def team_code(self) -> int:
-        return TEAM_CODES[self.team]
-
-
-@dataclass(frozen=True)
-class PolicySpec:
-    """What a team runs: a registered policy ``name`` or a ``checkpoint`` file (resolved
-    against the YAML's folder; its existence is checked by whoever loads it)."""
-
-    name: str | None = None
-    checkpoint: Path | None = None
+    def team_code(self) -> Team:
+        return Team.from_label(self.team)
 
 
 @dataclass(frozen=True, eq=False)
@@ -644,7 +631,7 @@ class Site:
     geo: SiteGrid
     vehicles: tuple[Vehicle, ...]
     deploy_cells: np.ndarray
-    policy: dict[str, PolicySpec]
+    policy: dict[str, PolicyRef]
     warnings: tuple[str, ...] = ()
     signing_keys: dict[int, bytes] = field(default_factory=dict)  # MAVLink 2 keys by sysid
 
@@ -682,17 +669,9 @@ class Site:
 
     @property
     def fence(self) -> AreaFence:
-        """The water area as a fence: ``contains(lat, lon)``, rings for fence upload."""
+        """The water area as a fence: ``fence.contains(lat, lon)`` is the one "is on water"
+        test (the bridge's ``Bridge(area=site.fence)`` too), and its rings are uploaded."""
         return self.geo.fence
-
-    @property
-    def water_area(self) -> AreaFence:
-        """Same as :attr:`fence` (the name the MAVLink bridge's ``Bridge(area=...)`` uses)."""
-        return self.geo.fence
-
-    def area_contains(self, lat: Any, lon: Any) -> Any:
-        """Inside the water area and outside every hole (vectorised)."""
-        return self.geo.fence.contains(lat, lon)
 
     # -- mission, bus ------------------------------------------------------------------------------
     @property
@@ -725,7 +704,7 @@ class Site:
     @property
     def key_prefix(self) -> str:
         """Zenoh key prefix, ``trashfleet/<name>`` unless the file sets one."""
-        return self.config.zenoh.key_prefix or f"trashfleet/{self.name}"
+        return self.config.zenoh.prefix_for(self.name)
 
 
 def load_site(path: str | Path, memory_limit_bytes: int | str | None = None) -> Site:
@@ -909,7 +888,7 @@ def _measures(area: BaseGeometry, holes: list[BaseGeometry], config: SiteConfig,
     if land.area > 0:  # within a cell size is plenty for an estimate
         circle = shapely.maximum_inscribed_circle(land, tolerance=config.cell_size_m)
         inland = float(circle.length)  # the circle is returned as centre -> edge line
-    fleet = sorted(enumerate(config.fleet), key=lambda iv: TEAM_CODES[iv[1].team])
+    fleet = sorted(enumerate(config.fleet), key=lambda iv: Team.from_label(iv[1].team))
     return SiteMeasures(
         bounds_utm=tuple(area_utm.bounds),
         water_m2=float(water.area),
@@ -918,33 +897,23 @@ def _measures(area: BaseGeometry, holes: list[BaseGeometry], config: SiteConfig,
         camera_radius_m=tuple(v.camera_radius_m for _, v in fleet),
         cells_per_step=tuple(v.cells_per_step or DEFAULT_CELLS_PER_STEP[v.team] for _, v in fleet),
         water_paths=any(_reads_sailing_distances(ref, base_dir) for ref in _policy_refs(config)),
-        dddql=any(_is_dddql(ref) for ref in _policy_refs(config)),
+        dddql=any(ref.learned for ref in _policy_refs(config)),
         vehicle_index=tuple(i for i, _ in fleet),
     )
 
 
-def _policy_refs(config: SiteConfig) -> list[str]:
-    return [ref for ref in (config.policy.scout, config.policy.cleaner) if ref is not None]
+def _policy_refs(config: SiteConfig) -> list[PolicyRef]:
+    return [parse_policy_ref(ref) for ref in (config.policy.scout, config.policy.cleaner)
+            if ref is not None]
 
 
-def _is_dddql(ref: str) -> bool:
-    return ref.startswith(SHIPPED_PREFIX) or is_checkpoint_ref(ref) or ref == "dddql"
-
-
-def _reads_sailing_distances(ref: str, base_dir: Path) -> bool:
+def _reads_sailing_distances(ref: PolicyRef, base_dir: Path) -> bool:
     """Whether a team's DDDQL network was trained with sailing-distance hints (they need the
     all-pairs water path table), from the checkpoint's JSON sidecar; an unreadable sidecar
     counts as yes, so that the estimate errs on the safe side."""
-    if not _is_dddql(ref):
+    sidecar = ref.resolved(base_dir).sidecar()
+    if sidecar is None:
         return False
-    if ref.startswith(SHIPPED_PREFIX):
-        from policies.dddql.checkpoint import SHIPPED_DIR  # torch: already loaded by the schema
-
-        sidecar = SHIPPED_DIR / f"{ref.removeprefix(SHIPPED_PREFIX)}.json"
-    elif is_checkpoint_ref(ref):
-        sidecar = (base_dir / ref).with_suffix(".json")
-    else:
-        return True  # bare "dddql": the policy's default checkpoint, whatever it is
     try:
         scalar_set = json.loads(sidecar.read_text())["network"]["scalar_set"]
     except (OSError, ValueError, KeyError, TypeError):
@@ -1034,7 +1003,7 @@ def _deploy_from_points(deploy: DeployConfig, geo: SiteGrid,
 
 
 def _vehicles(config: SiteConfig, geo: SiteGrid) -> tuple[Vehicle, ...]:
-    ordered = sorted(config.fleet, key=lambda v: TEAM_CODES[v.team])  # stable: scouts first
+    ordered = sorted(config.fleet, key=lambda v: Team.from_label(v.team))  # stable: scouts first
     return tuple(
         Vehicle(
             index=i,
@@ -1064,17 +1033,12 @@ def _speed_warnings(vehicles: tuple[Vehicle, ...], config: SiteConfig) -> list[s
     return out
 
 
-def _policies(policy: PolicyConfig, base_dir: Path) -> dict[str, PolicySpec]:
-    out = {}
-    for team in ("scout", "cleaner"):
-        ref = getattr(policy, team)
-        if ref is None:
-            out[team] = PolicySpec()
-        elif is_checkpoint_ref(ref):
-            out[team] = PolicySpec(checkpoint=(base_dir / ref).resolve())
-        else:
-            out[team] = PolicySpec(name=ref)
-    return out
+def _policies(policy: PolicyConfig, base_dir: Path) -> dict[str, PolicyRef]:
+    """Each team's policy, checkpoint paths resolved against the YAML's folder (a file's
+    existence is checked by whoever loads it); a team the site leaves unset runs
+    :data:`DEFAULT_POLICY`."""
+    refs = {team: getattr(policy, team) or DEFAULT_POLICY for team in TEAM_LABELS}
+    return {team: parse_policy_ref(ref).resolved(base_dir) for team, ref in refs.items()}
 
 
 # -- shipped sites -----------------------------------------------------------------------------

@@ -25,17 +25,18 @@ from __future__ import annotations
 
 import ipaddress
 import re
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Self
 
 from annotated_types import Len
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+
+from sim.team import TeamName
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
 _MAVLINK_NET_RE = re.compile(r"^(udpin|udpout|udp|udpbcast|tcp|tcpin):([^:\s]+):(\d+)$")
 _MAVLINK_SERIAL_RE = re.compile(r"^(serial:)?(/dev/[^\s,:]+|COM\d+)([,:]\d+)?$")
 _ZENOH_ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream|serial)/(\S+)$")
 _ZENOH_HOSTPORT_RE = re.compile(r"^(\[[0-9A-Fa-f:]+\]|[^\s:/\[\]]+):(\d+)(#\S*)?$")
-_CHECKPOINT_SUFFIXES = (".pt", ".pth", ".ckpt")
 
 
 class _Strict(BaseModel):
@@ -100,7 +101,7 @@ MavlinkAddress = Annotated[str, AfterValidator(_check_mavlink)]
 def _check_zenoh_endpoint(value: str) -> str:
     match = _ZENOH_ENDPOINT_RE.match(value)
     ok = match is not None
-    if ok and match.group(1) in ("tcp", "udp", "tls", "quic", "ws"):
+    if match is not None and match.group(1) in ("tcp", "udp", "tls", "quic", "ws"):
         hostport = _ZENOH_HOSTPORT_RE.match(match.group(2))
         ok = hostport is not None and 1 <= int(hostport.group(2)) <= 65535
     if not ok:
@@ -141,45 +142,15 @@ def _check_key_prefix(value: str) -> str:
 KeyPrefix = Annotated[str, AfterValidator(_check_key_prefix)]
 
 
-SHIPPED_PREFIX = "dddql:"  # e.g. "dddql:scenario_A_greedy-guided", a checkpoint shipped in the package
-
-
 def _check_policy_ref(value: str) -> str:
-    if not value.strip():
-        raise ValueError("expected a policy name (e.g. 'greedy') or a checkpoint path, got ''")
-    if value.startswith(SHIPPED_PREFIX):
-        return _check_shipped_ref(value.removeprefix(SHIPPED_PREFIX))
-    if is_checkpoint_ref(value):
-        return value
-    if not _NAME_RE.match(value):
-        raise ValueError(
-            "expected a policy name (letters, digits, '-', '_') or a checkpoint path ending in "
-            f"{', '.join(_CHECKPOINT_SUFFIXES)}, got {value!r}"
-        )
-    from policies.registry import policy_names  # the policies and the sim: only for a site
+    # The policies and the sim load only for a site that names a policy.
+    from policies.registry import parse_policy_ref
 
-    if value not in policy_names():
-        raise ValueError(f"expected a policy name (one of: {', '.join(policy_names())}), "
-                         f"'{SHIPPED_PREFIX}<shipped checkpoint>' or a checkpoint path, got {value!r}")
-    return value
+    return str(parse_policy_ref(value))
 
 
-def _check_shipped_ref(name: str) -> str:
-    from policies.dddql.checkpoint import shipped_checkpoints  # torch: only when one is named
-
-    shipped = shipped_checkpoints()
-    if name not in shipped:
-        raise ValueError(f"expected '{SHIPPED_PREFIX}' and a shipped DDDQL checkpoint "
-                         f"(one of: {', '.join(shipped) or 'none shipped'}), got {name!r}")
-    return SHIPPED_PREFIX + name
-
-
-PolicyRef = Annotated[str, AfterValidator(_check_policy_ref)]
-
-
-def is_checkpoint_ref(value: str) -> bool:
-    """True when a policy reference names a checkpoint file rather than a registered policy."""
-    return value.endswith(_CHECKPOINT_SUFFIXES) or "/" in value or "\\" in value
+PolicyRefText = Annotated[str, AfterValidator(_check_policy_ref)]
+"""A policy reference as written in a site (parsed by :func:`policies.registry.parse_policy_ref`)."""
 
 
 # -- sections --------------------------------------------------------------------------------
@@ -233,14 +204,14 @@ class VehicleConfig(_Strict):
     """One boat. ``cells_per_step`` defaults to the paper's 2 (scout) / 1 (cleaner)."""
 
     id: Name
-    team: Literal["scout", "cleaner"]
+    team: TeamName
     mavlink: MavlinkAddress
     sysid: int = Field(ge=1, le=255, description="MAVLink system id")
     speed_mps: float = Field(gt=0.0, le=30.0, description="cruise speed over water, m/s")
     camera_radius_m: float = Field(ge=0.0, le=1000.0, description="detection radius, metres")
-    cells_per_step: int | None = Field(None, ge=1, le=10, description="grid cells moved per step")
+    cells_per_step: int | None = Field(default=None, ge=1, le=10, description="grid cells moved per step")
     signing_key_file: str | None = Field(
-        None, description="this boat's MAVLink 2 signing key file (relative to the site file), "
+        default=None, description="this boat's MAVLink 2 signing key file (relative to the site file), "
         "instead of mavlink_signing.key_file")
 
 
@@ -262,7 +233,7 @@ class MissionConfig(_Strict):
     steps: int = Field(ge=1, le=100_000, description="mission length in steps")
     step_seconds: float = Field(gt=0.0, le=3600.0, description="planned duration of one step")
     step_timeout_s: float | None = Field(
-        None, gt=0.0, le=7200.0, description="give up waiting for a move after this (default 2x)"
+        default=None, gt=0.0, le=7200.0, description="give up waiting for a move after this (default 2x)"
     )
     return_home: bool = False  # RTL after a completed mission (otherwise the boats hold)
     return_home_on_error: bool = False  # RTL when the mission ends by an error (default: hold)
@@ -283,37 +254,72 @@ class AutopilotConfig(_Strict):
     arrival rule. ``restore_params``: put the parameters back as they were at the end."""
 
     fence_action: Literal["hold", "rtl", "report"] = Field(
-        "hold", description="what the autopilot does on a fence breach (hold = hold position)")
+        default="hold", description="what the autopilot does on a fence breach (hold = hold position)")
     restore_params: bool = False
 
 
+DEFAULT_PREFIX_ROOT = "trashfleet"
+RENAMED_ZENOH_KEYS = {"endpoints": "connect", "scouting": "multicast_scouting"}
+"""Older spellings of ``zenoh:`` keys, refused with the new name."""
+
+
 class ZenohConfig(_Strict):
-    """Zenoh session settings of the planner. ``listen``: where the planner listens (boats and
-    viewers connect there; ``trashfleet sim`` uses it with ``--site-ports``); ``endpoints``:
-    what the planner connects to (a field router). Multicast scouting is off unless asked
-    for: endpoints are explicit."""
+    """How a node joins the Zenoh bus: the one definition the site's ``zenoh:`` section and
+    every session (:class:`planner.bus_client.BusConfig`) use.
+
+    ``mode`` is zenoh's: ``peer`` (default; tests and single-host runs), ``client`` (connects to
+    a router, never listens), or ``router`` (serves as the router; there is no separate zenohd
+    here). ``listen``: where this node listens (for the planner: where boats and viewers
+    connect; ``trashfleet sim`` uses it with ``--site-ports``); ``connect``: what it connects
+    to (a field router). Endpoints are zenoh locators such as ``tcp/127.0.0.1:7447``, and
+    scouting is off unless asked for: endpoints are explicit. ``allow_remote`` is for field
+    routers and boats on a real network: it permits listen endpoints beyond loopback and the
+    two scouting switches; keep it off everywhere else.
+    """
 
     mode: Literal["peer", "client", "router"] = "peer"
-    endpoints: list[ZenohEndpoint] = Field(default_factory=list)
     listen: list[ZenohEndpoint] = Field(default_factory=list)
-    scouting: bool = False
-    key_prefix: KeyPrefix | None = None
-    allow_remote: bool = Field(False, description="listen beyond 127.0.0.1 (and scout, if "
+    connect: list[ZenohEndpoint] = Field(default_factory=list)
+    multicast_scouting: bool = False
+    gossip_scouting: bool = False
+    key_prefix: KeyPrefix | None = Field(
+        default=None, description=f"the bus's key prefix; unset: '{DEFAULT_PREFIX_ROOT}/<site name>'")
+    allow_remote: bool = Field(default=False, description="listen beyond 127.0.0.1 (and scout, if "
                                "asked): only for a field router on the boats' network")
     credentials: str | None = Field(
-        None, description="the credentials index (credentials.json from "
-        "'python -m planner.bus_security'), relative to this file: the planner logs in as "
+        default=None, description="the credentials index (credentials.json from "
+        "'python -m planner.bus_security'), relative to the site file: the planner logs in as "
         "'planner' and, as the router, checks every login and enforces the roles")
 
+    def prefix_for(self, site_name: str) -> str:
+        """The key prefix of a bus for the site called ``site_name``: the configured one or
+        ``trashfleet/<site_name>``."""
+        return self.key_prefix or f"{DEFAULT_PREFIX_ROOT}/{site_name}"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_keys(cls, data: object) -> object:
+        if isinstance(data, dict):
+            for old, new in RENAMED_ZENOH_KEYS.items():
+                if old in data:
+                    raise ValueError(f"'{old}' is now called '{new}': rename the key")
+        return data
+
     @model_validator(mode="after")
-    def _client_needs_endpoint(self) -> ZenohConfig:
-        if self.mode == "client" and not self.endpoints:
-            raise ValueError("mode 'client' needs at least one entry in endpoints (a router)")
-        remote = [e for e in self.listen if not endpoint_is_local(e)]
-        if remote and not self.allow_remote:
-            raise ValueError(f"listen endpoints {remote} are not on this machine's loopback: "
-                             "set allow_remote: true to listen on a real network (a field "
-                             "router), with credentials and tls/ endpoints")
+    def _check_network(self) -> Self:
+        if self.mode == "client" and not self.connect:
+            raise ValueError("mode 'client' needs at least one connect endpoint (a router)")
+        if self.mode == "client" and self.listen:
+            raise ValueError("mode 'client' does not listen: leave listen empty")
+        if not self.allow_remote:
+            remote = [e for e in self.listen if not endpoint_is_local(e)]
+            if remote:
+                raise ValueError(
+                    f"listen endpoints {remote} are not loopback (expected e.g. "
+                    "'tcp/127.0.0.1:7447'): set allow_remote: true to listen on a real "
+                    "network (a field router), with credentials and tls/ endpoints")
+            if self.multicast_scouting or self.gossip_scouting:
+                raise ValueError("scouting reaches beyond this host: it needs allow_remote: true")
         if self.credentials is not None and self.mode != "router":
             raise ValueError("credentials need mode 'router': the planner's session is the "
                              "router that checks logins and enforces the access rules")
@@ -324,8 +330,8 @@ class PolicyConfig(_Strict):
     """Per team: a registered policy name or a checkpoint path (relative to the YAML).
     Unset means the planner's default."""
 
-    scout: PolicyRef | None = None
-    cleaner: PolicyRef | None = None
+    scout: PolicyRefText | None = None
+    cleaner: PolicyRefText | None = None
 
 
 class SiteConfig(_Strict):

@@ -39,7 +39,7 @@ def summarize(site: Site) -> str:
     s = geo.cell_size_m
     nw_lat, nw_lon = geo.cell_to_latlon(-0.5, -0.5)
     policies = ", ".join(
-        f"{team}: {spec.name or spec.checkpoint or 'default'}" for team, spec in site.policy.items()
+        f"{team}: {ref}" for team, ref in site.policy.items()
     )
     lines = [f"Site      {site.name}  ({site.path})"]
     if cfg.description:
@@ -53,7 +53,7 @@ def summarize(site: Site) -> str:
         f"Deploy    {len(site.deploy_cells)} cells",
         f"Mission   {site.mission_steps} steps x {site.step_seconds:g} s "
         + f"(timeout {site.step_timeout_s:g} s), return home: {'yes' if site.return_home else 'no'}",
-        f"Zenoh     {site.zenoh.mode}, endpoints {', '.join(site.zenoh.endpoints) or '-'}, "
+        f"Zenoh     {site.zenoh.mode}, connect {', '.join(site.zenoh.connect) or '-'}, "
         + f"key prefix {site.key_prefix}",
         f"Policy    {policies}",
         "Fleet",

@@ -201,12 +201,14 @@ class _Progress:
 
     def advance(self, steps: int = 1) -> None:
         if self._bar is not None:
+            assert self._task is not None  # a bar always has its task
             self._bar.advance(self._task, steps)
 
     def close(self) -> None:
         if self._bar is not None and self._own:
             self._bar.stop()
         elif self._bar is not None:
+            assert self._task is not None
             self._bar.remove_task(self._task)
 
 
@@ -323,6 +325,7 @@ def evaluate(
     wall = time.perf_counter() - start
     unbatched = _time_unbatched(grid, config, factory, seed, seeds[:unbatched_episodes])
     recorded = next(c for c in chunks if c.paths is not None)
+    assert recorded.paths is not None and recorded.final_truth is not None  # kept together
     fleet = config.fleet()
     return EvalResult(
         policy=name,

@@ -52,6 +52,7 @@ class LawnMowerPolicy(HeadingPolicy):
             self.turn_count = np.zeros(shape, np.int64)
             return
         super().reset(state, envs)
+        assert self.mode is not None and self.turn_count is not None  # made with the heading
         envs = np.asarray(envs, np.int64)
         self.heading[envs] = self.random_source(state).rows(envs).integers(
             0, N_ACTIONS, (len(envs), shape[1]))
@@ -59,6 +60,8 @@ class LawnMowerPolicy(HeadingPolicy):
         self.turn_count[envs] = 0
 
     def _choose(self, agent: int, allowed: np.ndarray, rng: RandomSource) -> np.ndarray:
+        # act resets the sweep state before the first choice
+        assert self.heading is not None and self.mode is not None and self.turn_count is not None
         env = np.arange(allowed.shape[0])
         h, mode, count = self.heading[:, agent], self.mode[:, agent], self.turn_count[:, agent]
 

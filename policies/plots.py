@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -27,8 +28,17 @@ _PANELS = (
     ("mse_plain", "plain MSE", "Plain MSE of G(Y) - G(Ŷ)"),
 )
 _LAND, _WATER = "#3b3b3b", "#d6eaf8"
-_SCOUT_STYLE = {"ls": "--", "lw": 1.3}  # scouts: thin dashed paths, triangle at the start
-_CLEANER_STYLE = {"ls": "-", "lw": 2.2}  # cleaners: thick solid paths, dot at the start
+
+
+class _PathStyle(TypedDict):
+    """Line keywords of a vehicle's path (typed, so the ``**style`` calls check)."""
+
+    ls: str
+    lw: float
+
+
+_SCOUT_STYLE: _PathStyle = {"ls": "--", "lw": 1.3}  # scouts: thin dashed paths, triangle at the start
+_CLEANER_STYLE: _PathStyle = {"ls": "-", "lw": 2.2}  # cleaners: thick solid paths, dot at the start
 
 
 def safe_name(text: str) -> str:

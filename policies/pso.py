@@ -21,6 +21,8 @@ A target that does not exist (nothing uncovered, no trash known) contributes not
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from sim import ACTION_DELTAS, FleetState
@@ -74,6 +76,9 @@ class PSOPolicy(Policy):
             self.best_measure = np.zeros((n_envs, n_agents), np.int64)
             self.best_cell = np.full((n_envs, n_agents), -1, np.int64)
             return
+        # _sized_for held: the memory was made by an earlier reset
+        assert self.velocity is not None and self.best_measure is not None
+        assert self.best_cell is not None
         envs = np.asarray(envs, np.int64)
         self.velocity[envs] = 0.0
         self.best_measure[envs] = 0
@@ -94,13 +99,16 @@ class PSOPolicy(Policy):
 
     def coefficients(self, state: FleetState) -> np.ndarray:
         """(E, N, 4) the coefficient set each vehicle uses this step."""
-        known = (state.belief.model[:, :-1] > 0).any(axis=1)[:, None, None]  # (E, 1, 1)
+        # numpy's stub types any(axis=...) as "bool | array"; over axis 1 of (E, C) it is (E,)
+        known_rows = cast(np.ndarray, (state.belief.model[:, :-1] > 0).any(axis=1))
+        known = known_rows[:, None, None]  # (E, 1, 1)
         late = (state.step > self.switch_step)[:, None, None]
         scout = np.where(known & late, self.exploit, self.explore)
         cleaner = np.where(known, self.clean, self.explore)
         return np.where(state.fleet.is_cleaner[None, :, None], cleaner, scout)
 
     def _remember_best(self, state: FleetState) -> None:
+        assert self.best_measure is not None and self.best_cell is not None  # act resets first
         belief = state.belief
         disc = belief.discs(state.positions)  # (E, N, D), padded with the always-zero sentinel
         env = np.arange(state.n_envs)[:, None, None]
@@ -116,6 +124,7 @@ class PSOPolicy(Policy):
         coeffs = self.coefficients(state)
         model = belief.model[:, :-1]
 
+        assert self.best_cell is not None  # act resets first
         argmax = np.broadcast_to(model.argmax(axis=1)[:, None], positions.shape)
         _, nearest_trash = nearest_flagged(model > 0, positions, width)
         nearest_uncovered = self._nearest_uncovered(state, coeffs[..., 2] > 0)

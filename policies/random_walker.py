@@ -37,6 +37,7 @@ class RandomWalkerPolicy(HeadingPolicy):
             self.heading[np.asarray(envs, np.int64)] = _NONE
 
     def _choose(self, agent: int, allowed: np.ndarray, rng: RandomSource) -> np.ndarray:
+        assert self.heading is not None  # act resets the headings before the first choice
         env = np.arange(allowed.shape[0])
         heading = self.heading[:, agent]
         has_heading = heading != _NONE

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim import CLEANER, SCOUT, STAY, FleetState
+from sim import CLEANER, SCOUT, STAY, FleetState, Team
 from sim.moves import apply_moves
 
 from .base import Policy
@@ -24,7 +24,7 @@ class TeamPolicies(Policy):
     def __init__(self, by_team: dict[int, Policy], seed: int | None = None):
         super().__init__(seed)
         self.by_team = by_team
-        names = {f"{'scout' if t == SCOUT else 'cleaner'}={p.name}" for t, p in by_team.items()}
+        names = {f"{Team(t).label}={p.name}" for t, p in by_team.items()}
         self.name = ",".join(sorted(names))
 
     def reset(self, state: FleetState, envs: np.ndarray | None = None) -> None:

@@ -4,13 +4,35 @@ The core modules here do no I/O (map loading in ``grid.load_grid`` aside) and im
 sockets, asyncio or MAVLink (``tests/test_layering.py`` checks). The simulated autopilots
 (MAVLink boats on loopback) live in the :mod:`sim.sitl` subpackage and the field trash world in
 :mod:`sim.field_world`; the core never imports either.
+
+The names below load their module (and with it numpy and scipy) on first use, so that
+:mod:`sim.team`, which the wire format uses, loads with the standard library alone;
+``from sim import CleanupEnv`` works as before.
 """
 
-from .belief import SharedBelief
-from .config import CLEANER, SCOUT, Fleet, WorldConfig
-from .env import CleanupEnv, StepResult, episode_rng
-from .grid import ACTION_DELTAS, N_ACTIONS, STAY, Grid, MapError, load_grid
-from .state import FleetState
+from importlib import import_module
+from typing import TYPE_CHECKING
+
+from .team import CLEANER, SCOUT, Team
+
+if TYPE_CHECKING:
+    from .belief import SharedBelief
+    from .config import Fleet, WorldConfig
+    from .env import CleanupEnv, StepResult, episode_rng
+    from .grid import ACTION_DELTAS, N_ACTIONS, STAY, Grid, MapError, load_grid
+    from .state import FleetState
+
+_MODULE_OF = {
+    name: module
+    for module, names in {
+        "belief": ("SharedBelief",),
+        "config": ("Fleet", "WorldConfig"),
+        "env": ("CleanupEnv", "StepResult", "episode_rng"),
+        "grid": ("ACTION_DELTAS", "N_ACTIONS", "STAY", "Grid", "MapError", "load_grid"),
+        "state": ("FleetState",),
+    }.items()
+    for name in names
+}
 
 __all__ = [
     "ACTION_DELTAS",
@@ -25,7 +47,22 @@ __all__ = [
     "MapError",
     "SharedBelief",
     "StepResult",
+    "Team",
     "WorldConfig",
     "episode_rng",
     "load_grid",
 ]
+
+
+def __getattr__(name: str) -> object:
+    """Import a public name's module on first use (PEP 562)."""
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

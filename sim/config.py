@@ -17,8 +17,7 @@ from functools import cached_property
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-SCOUT, CLEANER = 0, 1
-TEAM_NAMES = {SCOUT: "scout", CLEANER: "cleaner"}
+from .team import CLEANER, SCOUT
 
 
 class WorldConfig(BaseModel):

@@ -42,7 +42,7 @@ class StepResult:
     done: np.ndarray
 
 
-def episode_rng(seed: int) -> np.random.Generator:
+def episode_rng(seed: int | np.integer) -> np.random.Generator:
     """The world's own random stream for one episode."""
     return np.random.default_rng(np.random.SeedSequence(int(seed)))
 
@@ -50,7 +50,7 @@ def episode_rng(seed: int) -> np.random.Generator:
 POLICY_KEY_SPAWN = 0x706F6C  # spawn key of the policy key: a stream apart from the world's
 
 
-def policy_key(seed: int) -> int:
+def policy_key(seed: int | np.integer) -> int:
     """The episode key a policy sees (``FleetState.episode_keys``): a 63-bit hash of the world
     seed, so a policy's per-episode stream follows the episode (not its batch or row) while the
     world's own seed stays out of the policy's reach."""
@@ -116,24 +116,26 @@ class CleanupEnv:
         return build_observation(self.belief, self.positions)
 
     # -- dynamics ----------------------------------------------------------------------------
-    def reset(self, seeds: Sequence[int], envs: Sequence[int] | None = None) -> None:
+    def reset(
+        self, seeds: Sequence[int] | np.ndarray, envs: Sequence[int] | np.ndarray | None = None
+    ) -> None:
         """Start new episodes from seeds (all episodes, or the given ones)."""
-        envs = np.arange(self.n_envs) if envs is None else np.asarray(envs, np.int64)
-        seeds = np.asarray(seeds, np.int64).reshape(-1)
-        if len(seeds) != len(envs):
-            raise ValueError(f"reset got {len(seeds)} seeds for {len(envs)} episodes")
-        if len(envs) == 0:
+        rows = np.arange(self.n_envs) if envs is None else np.asarray(envs, np.int64)
+        seed_arr = np.asarray(seeds, np.int64).reshape(-1)
+        if len(seed_arr) != len(rows):
+            raise ValueError(f"reset got {len(seed_arr)} seeds for {len(rows)} episodes")
+        if len(rows) == 0:
             return
-        rngs = [episode_rng(s) for s in seeds]
-        for e, rng in zip(envs, rngs, strict=True):
+        rngs = [episode_rng(s) for s in seed_arr]
+        for e, rng in zip(rows, rngs, strict=True):
             self.positions[e] = rng.choice(self.starts, self.fleet.n, replace=False)
-        self.trash.reset(envs, rngs)
-        self.seeds[envs] = seeds
-        self.episode_keys[envs] = [policy_key(s) for s in seeds]
-        self.t[envs] = 0
-        self.collected[envs] = 0
-        self.belief.reset(envs)
-        self.belief.update(self.positions[envs], self.trash.cells()[envs], envs=envs,
+        self.trash.reset(rows, rngs)
+        self.seeds[rows] = seed_arr
+        self.episode_keys[rows] = [policy_key(s) for s in seed_arr]
+        self.t[rows] = 0
+        self.collected[rows] = 0
+        self.belief.reset(rows)
+        self.belief.update(self.positions[rows], self.trash.cells()[rows], envs=rows,
                            cover=self.config.cover_at_reset)
 
     def step(self, actions: np.ndarray) -> StepResult:

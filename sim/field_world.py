@@ -41,11 +41,12 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from .config import WorldConfig
+from .detection import Detection
 from .env import episode_rng
 from .grid import Grid
 from .trash import TrashField, keep_on_water
@@ -80,14 +81,6 @@ class SiteLike(Protocol):
 
     @property
     def mission_steps(self) -> int: ...
-
-
-class Detection(NamedTuple):
-    """One camera detection: a noisy position and how sure the camera is."""
-
-    lat: float
-    lon: float
-    confidence: float
 
 
 @dataclass(frozen=True)

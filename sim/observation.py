@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .belief import SharedBelief
-from .config import CLEANER
+from .team import CLEANER
 
 N_CHANNELS = 6
 SCOUT_MARK, CLEANER_MARK = 0.5, 1.0

@@ -27,6 +27,8 @@ def rewards(
         collected: (E, N) items each agent collected this step (0 for scouts).
         seen: the belief update of this step.
     """
+    # rewards are only asked of updates made with details (the env asks when with_rewards)
+    assert seen.model_before is not None and seen.model_after is not None
     cleaner = fleet.is_cleaner[None, :]
     r_alpha = np.where(cleaner & (collected > 0), 0.0, -distance_to_known)
     weight = np.where(seen.valid, 1.0 / np.maximum(seen.eta, 1), 0.0)

@@ -15,10 +15,11 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium import spaces
 
-from .config import TEAM_NAMES, WorldConfig
+from .config import WorldConfig
 from .env import CleanupEnv
 from .grid import N_ACTIONS, Grid
 from .observation import N_CHANNELS
+from .team import Team
 
 
 class CleanupParallelEnv:
@@ -33,7 +34,7 @@ class CleanupParallelEnv:
         counters: dict[int, int] = {}
         names = []
         for t in team:
-            names.append(f"{TEAM_NAMES[int(t)]}_{counters.get(int(t), 0)}")
+            names.append(f"{Team(int(t)).label}_{counters.get(int(t), 0)}")
             counters[int(t)] = counters.get(int(t), 0) + 1
         self.possible_agents = names
         self.agents: list[str] = []
@@ -88,6 +89,7 @@ class CleanupParallelEnv:
         for name, action in actions.items():
             chosen[0, self._index[name]] = int(action)
         result = self._env.step(chosen)
+        assert result.rewards is not None  # the wrapped env is built with rewards on
         rewards = {a: float(result.rewards[0, self._index[a]]) for a in self.agents}
         cleaned = bool(self._env.trash.remaining[0] == 0)
         timeout = bool(self._env.t[0] >= self._env.config.episode_length) and not cleaned

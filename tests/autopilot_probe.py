@@ -37,9 +37,12 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from bridge import geo
+from bridge.geo import moved, offset_m
+from bridge.modes import ARDUPILOT_ROVER_MODES
+
 GCS_SYSID, GCS_COMPID = 250, mavlink.MAV_COMP_ID_MISSIONPLANNER
-MODES = {"MANUAL": 0, "HOLD": 4, "LOITER": 5, "AUTO": 10, "RTL": 11, "SMART_RTL": 12,
-         "GUIDED": 15, "INITIALISING": 16}
+MODES = ARDUPILOT_ROVER_MODES
 MODE_NAMES = {v: k for k, v in MODES.items()}
 PROBED_PARAMS = ("FENCE_TYPE", "FENCE_ACTION", "FENCE_RADIUS", "FENCE_ENABLE", "FENCE_MARGIN",
                  "WP_SPEED", "CRUISE_SPEED", "WP_RADIUS", "LOIT_RADIUS", "FS_ACTION",
@@ -49,28 +52,23 @@ PLANNER_STREAMS = ("HEARTBEAT", "SYS_STATUS", "GPS_RAW_INT", "GLOBAL_POSITION_IN
                    "VFR_HUD", "BATTERY_STATUS", "HOME_POSITION", "POSITION_TARGET_GLOBAL_INT")
 GEOFENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-EARTH_RADIUS_M = 6_371_008.8
 FENCE_HALF_M = 40.0  # the probe's polygon: a square this far each side of home
 OUTSIDE_NORTH_M = 80.0  # a GUIDED target this far north: outside that square
 
 
 def north_east_m(ref: tuple[float, float], point: tuple[float, float]) -> tuple[float, float]:
     """(north, east) metres from ``ref`` to ``point``, both (lat, lon)."""
-    north = math.radians(point[0] - ref[0]) * EARTH_RADIUS_M
-    east = math.radians(point[1] - ref[1]) * EARTH_RADIUS_M * math.cos(math.radians(ref[0]))
-    return north, east
+    return offset_m(*ref, *point)
 
 
 def distance_m(a: tuple[float, float], b: tuple[float, float]) -> float:
-    """Metres between two (lat, lon) points (flat earth: fine over a harbour)."""
-    return math.hypot(*north_east_m(a, b))
+    """Metres between two (lat, lon) points."""
+    return geo.distance_m(*a, *b)
 
 
 def offset(point: tuple[float, float], north_m: float, east_m: float) -> tuple[float, float]:
     """The point ``north_m``/``east_m`` metres from ``point``."""
-    lat, lon = point
-    return (lat + math.degrees(north_m / EARTH_RADIUS_M),
-            lon + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat)))))
+    return moved(*point, north_m, east_m)
 
 
 class ProbeError(RuntimeError):

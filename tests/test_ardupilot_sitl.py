@@ -199,7 +199,7 @@ async def speeds_until_reached(boat: Vehicle, lat: float, lon: float, radius: fl
 async def test_goto_arrives_within_the_radius_at_the_sites_speed(fleet):
     site = fleet["site"]
     bridge, boats = await open_boats([radio(fleet["boats"][0])], sysids(fleet)[:1],
-                                     area=site.water_area)
+                                     area=site.fence)
     try:
         boat = boats[0]
         # as a mission configures it (the previous test left a person's 4 m/s behind)
@@ -245,7 +245,7 @@ async def test_the_far_side_of_the_shipped_site_is_reached_inside_the_fence(flee
     site's polygon only, and the fence is on."""
     site, boat_process = fleet["site"], fleet["boats"][0]
     bridge, boats = await open_boats([radio(boat_process)], sysids(fleet)[:1],
-                                     area=site.water_area)
+                                     area=site.fence)
     try:
         boat = boats[0]
         home = fleet["homes"][0]

@@ -106,7 +106,7 @@ def plan(run: Run, version: int) -> PlanMsg:
 async def planner() -> AsyncIterator[tuple[ZenohBus, str]]:
     """A planner bus in peer mode listening on a fresh loopback port."""
     endpoint = free_endpoint()
-    async with ZenohBus.open(BusConfig(mode="peer", listen=[endpoint], prefix=PREFIX)) as bus:
+    async with ZenohBus.open(BusConfig(mode="peer", listen=[endpoint], key_prefix=PREFIX)) as bus:
         yield bus, endpoint
 
 
@@ -213,6 +213,8 @@ def test_bus_config_keeps_listeners_on_loopback() -> None:
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
     assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
     assert BusConfig(site="harbour").key_prefix == "trashfleet/harbour"
+    with pytest.raises(ValidationError, match="'endpoints' is now called 'connect'"):
+        BusConfig(endpoints=["tcp/127.0.0.1:7447"])
 
 
 # -- over zenoh -----------------------------------------------------------------------------------
@@ -522,7 +524,7 @@ async def test_router_with_two_clients_exchange_a_model() -> None:
         router = await asyncio.to_thread(
             open_session, BusConfig(mode="router", listen=[endpoint]))
         try:
-            client = BusConfig(mode="client", connect=[endpoint], prefix=PREFIX)
+            client = BusConfig(mode="client", connect=[endpoint], key_prefix=PREFIX)
             async with ZenohBus.open(client) as bus:
                 bus.publish_model(model(run, 1))
                 reader = await asyncio.to_thread(open_session, client)

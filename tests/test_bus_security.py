@@ -102,7 +102,7 @@ class Mission:
         self.creds, self.endpoint = creds, free_endpoint(proto)
         self._sessions: list[zenoh.Session] = []
         self.router = self._open(BusConfig(
-            mode="router", listen=[self.endpoint], prefix=PREFIX,
+            mode="router", listen=[self.endpoint], key_prefix=PREFIX,
             security=BusSecurity.for_role(creds, "planner", acl=acl)))
         # The planner's side: everything that got past the ACL under the prefix.
         self.planner_seen = Inbox()
@@ -123,7 +123,7 @@ class Mission:
 
     def client(self, role: str, vehicle: str | None = None) -> zenoh.Session:
         return self._open(BusConfig(
-            mode="client", connect=[self.endpoint], prefix=PREFIX,
+            mode="client", connect=[self.endpoint], key_prefix=PREFIX,
             security=BusSecurity.for_role(self.creds, role, vehicle=vehicle)))  # type: ignore[arg-type]
 
     def raw(self, conf: zenoh.Config) -> zenoh.Session:
@@ -249,7 +249,7 @@ def test_no_credentials_or_a_wrong_password_cannot_connect(
             "transport/auth/usrpwd": {"user": "mallory", "password": password}}))
     wrong = with_password(viewer, tmp_path / "viewer.json", "not-the-password-at-all")
     with pytest.raises(zenoh.ZError):
-        open_session(BusConfig(mode="client", connect=[mission.endpoint], prefix=PREFIX,
+        open_session(BusConfig(mode="client", connect=[mission.endpoint], key_prefix=PREFIX,
                                security=BusSecurity(role="viewer", user_file=wrong)))
     # The right one does connect (so the refusals above are about the credentials).
     mission.raw(plain_client(mission.endpoint, **{
@@ -400,9 +400,9 @@ def test_tls_identity_is_the_certificate_and_the_password(
 # -- configuration errors -----------------------------------------------------------------------
 def test_tls_endpoint_without_certificates_is_a_config_error(creds: BusCredentials) -> None:
     with pytest.raises(SecurityConfigError, match="TLS but no certificates"):
-        zenoh_config(BusConfig(mode="router", listen=["tls/127.0.0.1:7447"], prefix=PREFIX))
+        zenoh_config(BusConfig(mode="router", listen=["tls/127.0.0.1:7447"], key_prefix=PREFIX))
     with pytest.raises(SecurityConfigError, match="has no certificates"):
-        zenoh_config(BusConfig(mode="client", connect=["tls/127.0.0.1:7447"], prefix=PREFIX,
+        zenoh_config(BusConfig(mode="client", connect=["tls/127.0.0.1:7447"], key_prefix=PREFIX,
                                security=BusSecurity.for_role(creds, "viewer")))
 
 
@@ -422,7 +422,7 @@ def test_a_bad_user_file_is_named_before_zenoh_opens(tmp_path: Path, body: str,
     path = tmp_path / "viewer.json"
     path.write_text(body)
     os.chmod(path, 0o600)
-    config = BusConfig(mode="client", connect=["tcp/127.0.0.1:7447"], prefix=PREFIX,
+    config = BusConfig(mode="client", connect=["tcp/127.0.0.1:7447"], key_prefix=PREFIX,
                        security=BusSecurity(role="viewer", user_file=path))
     with pytest.raises(SecurityConfigError, match=expected) as info:
         zenoh_config(config)
@@ -439,10 +439,10 @@ def test_a_missing_user_file_is_named(tmp_path: Path) -> None:
 def test_roles_and_modes_must_agree(creds: BusCredentials, tmp_path: Path) -> None:
     boat = BusSecurity.for_role(creds, "boat", vehicle="scout-1")
     with pytest.raises(SecurityConfigError, match="mode 'client'"):
-        zenoh_config(BusConfig(mode="router", listen=["tcp/127.0.0.1:7447"], prefix=PREFIX,
+        zenoh_config(BusConfig(mode="router", listen=["tcp/127.0.0.1:7447"], key_prefix=PREFIX,
                                security=boat))
     with pytest.raises(SecurityConfigError, match="expected a 'viewer'"):
-        zenoh_config(BusConfig(mode="client", connect=["tcp/127.0.0.1:7447"], prefix=PREFIX,
+        zenoh_config(BusConfig(mode="client", connect=["tcp/127.0.0.1:7447"], key_prefix=PREFIX,
                                security=boat.model_copy(update={"role": "viewer"})))
     with pytest.raises(SecurityConfigError, match="made for prefix"):
         zenoh_config(BusConfig(mode="router", listen=["tcp/127.0.0.1:7447"], site="elsewhere",
@@ -458,7 +458,7 @@ def test_the_planner_may_also_be_a_client_of_a_separate_router(creds: BusCredent
     """The ACL's planner rules, when the planner is not the router itself (e.g. a zenohd)."""
     m = Mission(creds)  # here only the router
     try:
-        planner = m._open(BusConfig(mode="client", connect=[m.endpoint], prefix=PREFIX,
+        planner = m._open(BusConfig(mode="client", connect=[m.endpoint], key_prefix=PREFIX,
                                     security=BusSecurity.for_role(creds, "planner")))
         detections = Inbox()
         planner.declare_subscriber(KEYS.all_detections, detections)

@@ -174,7 +174,7 @@ POND = __import__("pathlib").Path(__file__).parent / "fixtures_site" / "mission_
 
 def _pond_on_ports(tmp_path, zenoh_port: int, mavlink_port: int):
     """The test pond with the planner listening on ``zenoh_port`` and boat 1 on ``mavlink_port``."""
-    text = POND.read_text().replace('endpoints: ["tcp/127.0.0.1:7457"]',
+    text = POND.read_text().replace('connect: ["tcp/127.0.0.1:7457"]',
                                     f'listen: ["tcp/127.0.0.1:{zenoh_port}"]')
     text = text.replace("udpin:127.0.0.1:14650", f"udpin:127.0.0.1:{mavlink_port}")
     site = tmp_path / "pond.yaml"

@@ -175,7 +175,7 @@ async def test_strangers_without_a_login_get_nowhere(pond, tmp_path):
 
     def attack(_mission, fleet):
         config = BusConfig(mode="client", connect=fleet.endpoints, site=fleet.site.name,
-                           prefix=fleet.site.key_prefix)
+                           key_prefix=fleet.site.key_prefix)
         try:
             keep(fleet, open_session(config))
             outcome["stranger"] = "admitted"
@@ -212,7 +212,7 @@ async def test_without_logins_a_flood_on_one_key_does_not_push_out_the_other_boa
 
     def attack(_mission, fleet):
         config = BusConfig(mode="peer", connect=fleet.endpoints, site=fleet.site.name,
-                           prefix=fleet.site.key_prefix)
+                           key_prefix=fleet.site.key_prefix)
         session = keep(fleet, open_session(config))
         flood = session.declare_publisher(f"{fleet.site.key_prefix}/vehicles/scout-1/detections")
 

@@ -124,15 +124,17 @@ assert keys.detections("scout-1") == "trashfleet/basin/vehicles/scout-1/detectio
 print(json.dumps(sorted(sys.modules)))
 """
 
-HEAVY = ("policies", "sim", "scipy", "torch", "pymavlink", "shapely", "pyproj", "numpy",
+HEAVY = ("policies", "scipy", "torch", "pymavlink", "shapely", "pyproj", "numpy",
          "mavsdk", "matplotlib", "gymnasium", "cryptography", "yaml")
 """Not for a detector or a viewer: the planner's policies, world and geometry, MAVLink."""
 
 LIGHT_PROJECT_MODULES = {
     "planner", "planner.messages", "planner.site_schema", "planner.bus_client",
-    "planner.bus_security", "planner.detection_inbox", "bridge", "bridge.reject_log"}
+    "planner.bus_security", "planner.detection_inbox", "bridge", "bridge.reject_log", "sim",
+    "sim.team"}
 """All of this project a detector or viewer loads (bus_security: the login settings; the
-bridge's stdlib-only drop counter)."""
+bridge's stdlib-only drop counter; the stdlib-only team type). The sim's world (numpy, scipy)
+stays out: HEAVY names numpy and scipy."""
 
 
 def test_a_detector_or_viewer_imports_the_bus_client_and_messages_alone() -> None:

@@ -35,7 +35,7 @@ def listening_on_free_ports(site):
 
     site, endpoints = on_free_ports(site)
     return dataclasses.replace(site, config=site.config.model_copy(update={
-        "zenoh": site.config.zenoh.model_copy(update={"listen": endpoints, "endpoints": []})}))
+        "zenoh": site.config.zenoh.model_copy(update={"listen": endpoints, "connect": []})}))
 
 
 async def start_site_boats(site, **options):
@@ -132,7 +132,7 @@ async def test_full_mission_collects_and_publishes_a_decodable_model_every_step(
     assert model["total"] == sum(map(sum, model["counts"]))
     plan = received["plan"][-1]
     assert {t["vehicle"] for t in plan["targets"]} == set(pond.vehicle_ids)
-    assert all(pond.area_contains(t["lat"], t["lon"]) for t in plan["targets"])
+    assert all(pond.fence.contains(t["lat"], t["lon"]) for t in plan["targets"])
     assert late and late[0]["version"] == 13  # published at step 12, before the late query
     assert report.rejected.get("outside water area", 0) >= 1
     log = read_log(report.log)
@@ -247,7 +247,7 @@ async def test_run_with_site_credentials_serves_only_logged_in_viewers(pond, tmp
     creds = generate_credentials(tmp_path / "keys", pond.key_prefix, pond.vehicle_ids)
     port = on_free_ports(pond)[1][0].rsplit(":", 1)[1]
     text = POND.read_text().replace(
-        'mode: peer\n  endpoints: ["tcp/127.0.0.1:7457"]',
+        'mode: peer\n  connect: ["tcp/127.0.0.1:7457"]',
         f'mode: router\n  listen: ["tcp/127.0.0.1:{port}"]\n  credentials: keys/credentials.json')
     (tmp_path / "site.yaml").write_text(text)
     site, _ = on_free_ports(load_site(tmp_path / "site.yaml"))
@@ -256,7 +256,7 @@ async def test_run_with_site_credentials_serves_only_logged_in_viewers(pond, tmp
 
     def client(security):
         return open_session(BusConfig(mode="client", connect=endpoint, site=site.name,
-                                      prefix=site.key_prefix, security=security))
+                                      key_prefix=site.key_prefix, security=security))
 
     seen: dict[str, LatestModel] = {}
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 
-from sim import STAY, CleanupEnv, SharedBelief, WorldConfig
-from sim.config import CLEANER
+from sim import STAY, CleanupEnv, Fleet, SharedBelief, WorldConfig
 from sim.grid import SHORE_LOOKUP_SIDE
 from sim.metrics import mean_ci, mse_paper, mse_plain, ptc
 from sim.moves import MoveTables, pick_best, pick_random, resolve_moves
+from sim.team import CLEANER
 from sim.trash import SHORE_INSET, _nearest_water, _push_back, keep_on_water
 from sim.water_paths import flagged_path_distance
 
@@ -576,3 +576,14 @@ def test_authors_reset_rule_on_the_paper_maps(scenario_a, scenario_b):
                 np.testing.assert_array_equal(env.belief.covered_count, discs.sum(1))
             else:
                 assert not env.belief.coverage.any() and not env.belief.covered_count.any()
+
+
+def test_team_is_one_type_with_a_code_and_a_label() -> None:
+    from sim.team import TEAM_LABELS, Team
+
+    assert [int(t) for t in Team] == [0, 1] and TEAM_LABELS == ("scout", "cleaner")
+    assert all(Team.from_label(t.label) is t for t in Team)
+    fleet = Fleet.from_counts(2, 1, WorldConfig())
+    assert (fleet.team == Team.CLEANER).tolist() == [False, False, True]
+    with pytest.raises(ValueError, match=r"expected one of \['scout', 'cleaner'\]"):
+        Team.from_label("boat")

@@ -24,8 +24,8 @@ from planner.site import (
     shipped_sites,
 )
 from planner.site_show import SITE_HELP, add_site_parser, configure_site_parser, run_site, show_site
-from sim.config import CLEANER, SCOUT
 from sim.grid import Grid
+from sim.team import CLEANER, SCOUT
 
 FIX = Path(__file__).parent / "fixtures_site"
 MINIMAL = (FIX / "minimal.yaml").read_text()
@@ -88,7 +88,7 @@ def test_minimal_site_loads_with_scouts_first(minimal: Site) -> None:
     assert minimal.step_timeout_s == 60.0  # default: twice the step
     assert minimal.key_prefix == "trashfleet/test-basin"
     assert minimal.policy["scout"].name == "greedy"
-    assert minimal.policy["cleaner"].checkpoint == (FIX / "checkpoints" / "cleaner.pt").resolve()
+    assert minimal.policy["cleaner"].path == (FIX / "checkpoints" / "cleaner.pt").resolve()
     assert minimal.warnings == ()
 
 
@@ -100,7 +100,8 @@ def test_a_team_can_fly_a_shipped_checkpoint_by_name(tmp_path: Path) -> None:
     text = MINIMAL.replace("  scout: greedy", "  scout: dddql:scenario_B_greedy-guided", 1)
     text = text.replace("  cleaner: checkpoints/cleaner.pt", "  cleaner: greedy", 1)
     site = load_site(write(tmp_path, text))
-    assert site.policy["scout"].name == "dddql:scenario_B_greedy-guided"
+    assert str(site.policy["scout"]) == "dddql:scenario_B_greedy-guided"
+    assert site.policy["scout"].shipped == "scenario_B_greedy-guided"
     policy = site_policy(site, seed=0)
     assert isinstance(policy, TeamPolicies)
     assert isinstance(policy.by_team[SCOUT], DDDQLPolicy)
@@ -130,7 +131,7 @@ def test_hole_reaching_over_the_edge_is_accepted(tmp_path: Path) -> None:
     text = MINIMAL.replace("  holes:\n", f"  holes:\n    - {pier}\n", 1)
     site = load_site(write(tmp_path, text))
     assert site.geo.n_holes == 2
-    assert not site.area_contains(50.34905, -4.14580)
+    assert not site.fence.contains(50.34905, -4.14580)
 
 
 # -- broken files --------------------------------------------------------------------------------
@@ -228,7 +229,7 @@ BROKEN = {
     ),
     "bad_zenoh_endpoint": (
         replace_once('"tcp/127.0.0.1:7447"', '"tcp/localhost"'),
-        "zenoh.endpoints[0]", "tcp/localhost", "Zenoh endpoint",
+        "zenoh.connect[0]", "tcp/localhost", "Zenoh endpoint",
     ),
     "wildcard_key_prefix": (
         replace_once("  mode: peer\n", "  mode: peer\n  key_prefix: trashfleet/*\n"),
@@ -352,8 +353,8 @@ def test_plan_geofence_inclusion_is_area_exclusions_are_holes(minimal: Site) -> 
     assert not (site.geo.mask & ~minimal.geo.mask).any()
     centre = site.geo.latlon_to_cell(50.34900, -4.14360)  # circle centre, [lat, lon] in the file
     assert minimal.geo.mask[centre] and not site.geo.mask[centre]
-    assert not site.area_contains(50.34900, -4.14360)
-    assert site.area_contains(50.34820, -4.14500)
+    assert not site.fence.contains(50.34900, -4.14360)
+    assert site.fence.contains(50.34820, -4.14500)
 
 
 def _plan_site(tmp_path: Path, fence: dict) -> Path:
@@ -393,7 +394,7 @@ def test_every_cell_round_trips_exactly(which: str, request: pytest.FixtureReque
     np.testing.assert_array_equal(back_r, rows.ravel())
     np.testing.assert_array_equal(back_c, cols.ravel())
     # the fence agrees with the mask at every cell centre
-    np.testing.assert_array_equal(geo.contains(lat, lon), geo.mask.ravel())
+    np.testing.assert_array_equal(geo.fence.contains(lat, lon), geo.mask.ravel())
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -446,7 +447,7 @@ def test_scalar_and_array_forms(minimal: Site) -> None:
     assert geo.latlon_to_cell(51.0, -4.0) is None
     rows, cols = geo.latlon_to_cell(np.array([lat, 51.0]), np.array([lon, -4.0]))
     assert rows.tolist() == [3, -1] and cols.tolist() == [4, -1]
-    assert isinstance(minimal.area_contains(lat, lon), bool)
+    assert isinstance(minimal.fence.contains(lat, lon), bool)
 
 
 def test_nearest_water_cell_snaps_to_water(minimal: Site) -> None:
@@ -544,7 +545,29 @@ def test_site_command_fits_the_cli_dispatch_table() -> None:
         parser.parse_args(["site"])  # a sub-command is required
 
 
-def test_water_area_is_the_bridge_area(minimal: Site) -> None:
+def test_the_fence_is_the_one_on_water_test(minimal: Site) -> None:
     lat, lon = minimal.geo.cell_to_latlon(*minimal.deploy_cells[0])
-    assert minimal.water_area.contains(lat, lon) is True
-    assert minimal.water_area.contains(51.0, -4.0) is False
+    assert minimal.fence.contains(lat, lon) is True
+    assert minimal.fence.contains(51.0, -4.0) is False
+
+
+@pytest.mark.parametrize(("text", "kind"), [
+    ("greedy", "name"), ("dddql:scenario_B_greedy-guided", "shipped"),
+    ("runs/x/fleet.pt", "path"), ("fleet.ckpt", "path"), ("sub\\fleet", "path")])
+def test_one_parser_reads_every_policy_reference(text: str, kind: str) -> None:
+    from policies.registry import parse_policy_ref
+
+    ref = parse_policy_ref(text)
+    assert getattr(ref, kind) is not None
+    assert ref.learned == (kind != "name")
+    assert str(ref) == text
+
+
+@pytest.mark.parametrize(("text", "says"), [
+    ("", "policy name"), ("no such", "letters, digits"), ("telepathy", "one of: "),
+    ("dddql:nope", "shipped DDDQL checkpoint")])
+def test_a_bad_policy_reference_says_what_was_expected(text: str, says: str) -> None:
+    from policies.registry import parse_policy_ref
+
+    with pytest.raises(ValueError, match=says):
+        parse_policy_ref(text)

@@ -21,12 +21,13 @@ from typing import Any
 import torch
 
 from sim import WorldConfig
+from sim.team import TEAM_LABELS
 
 from .network import DuelingQNet
 
 FORMAT = "trashfleet-dddql/1"
 SHIPPED_DIR = Path(__file__).resolve().parent / "checkpoints"
-TEAMS = ("scout", "cleaner")
+TEAMS = TEAM_LABELS  # the networks of a fleet checkpoint, by team label
 
 
 class CheckpointError(ValueError):

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from threadpoolctl import ThreadpoolController
 
-from sim import CLEANER, SCOUT
+from sim.team import Team
 
 from .checkpoint import TEAMS
 from .features import N_CHANNELS, WINDOW, Features
@@ -164,9 +164,6 @@ class DecisionNet:
         return self.small(views[None], scalars[None])[0]
 
 
-TEAM_ID = {"scout": SCOUT, "cleaner": CLEANER}
-
-
 def team_q_values(
     q_functions: dict[str, QFunction], features: Features, team: np.ndarray
 ) -> np.ndarray:
@@ -193,7 +190,7 @@ def _team_members(team: tuple[int, ...]) -> list[tuple[str, slice | np.ndarray]]
     team = np.array(team)
     members = []
     for name in TEAMS:
-        agents = np.flatnonzero(team == TEAM_ID[name])
+        agents = np.flatnonzero(team == Team.from_label(name))
         if len(agents) == 0:
             continue
         contiguous = agents[-1] - agents[0] + 1 == len(agents)

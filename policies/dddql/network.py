@@ -10,6 +10,8 @@ trained on one map runs on any other.
 
 from __future__ import annotations
 
+from typing import TypedDict, cast
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -17,6 +19,14 @@ from torch import nn
 from sim import N_ACTIONS
 
 from .features import N_CHANNELS, WINDOW, n_scalars
+
+
+class NetworkConfig(TypedDict):
+    """The constructor arguments of a :class:`DuelingQNet`, saved with its checkpoint."""
+
+    channels: int
+    hidden: int
+    scalar_set: str
 
 
 class DuelingQNet(nn.Module):
@@ -34,12 +44,15 @@ class DuelingQNet(nn.Module):
         self.mix = nn.Sequential(nn.Linear(inputs, hidden), nn.ReLU())
         self.value = nn.Linear(hidden, 1)
         self.advantage = nn.Linear(hidden, N_ACTIONS)
-        self.config = {"channels": channels, "hidden": hidden, "scalar_set": scalar_set}
+        self.config: NetworkConfig = {"channels": channels, "hidden": hidden, "scalar_set": scalar_set}
 
     def forward(self, views: torch.Tensor, scalars: torch.Tensor) -> torch.Tensor:
         # Functional calls on the layers' parameters: the same maths as calling the modules,
         # without their per-call overhead, which dominates a decision for a handful of agents.
-        conv1, conv2, mix = self.trunk[0], self.trunk[2], self.mix[0]
+        # indexing a Sequential gives a bare Module: these are the layers built in __init__
+        conv1 = cast(nn.Conv2d, self.trunk[0])
+        conv2 = cast(nn.Conv2d, self.trunk[2])
+        mix = cast(nn.Linear, self.mix[0])
         x = F.relu(F.conv2d(views.float() * (1.0 / 255.0), conv1.weight, conv1.bias, 2, 1))
         x = F.relu(F.conv2d(x, conv2.weight, conv2.bias, 2, 1)).flatten(1)
         x = F.relu(F.linear(torch.cat([x, scalars.float()], dim=1), mix.weight, mix.bias))

@@ -7,6 +7,8 @@ about 4.1 kB) are stored once, not twice. One million transitions take about 4 G
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from .features import N_CHANNELS, N_SCALARS, WINDOW, Features
@@ -123,18 +125,20 @@ class PrioritizedReplay:
                    next=self.next, state_next=self.state_next)
         return out
 
-    def load_state_dict(self, state: dict[str, object]) -> None:
+    def load_state_dict(self, state: Mapping[str, np.ndarray]) -> None:
+        """Restore from the arrays of a saved :meth:`state_dict` (an ``np.load`` of its npz)."""
         for key in ("views", "scalars", "valid", "state_index", "next_index", "action",
                     "reward", "done"):
             getattr(self, key)[...] = state[key]
         self.tree.nodes[...] = state["tree"]
-        self.max_priority = float(state["max_priority"])  # type: ignore[arg-type]
-        self.size, self.next = int(state["size"]), int(state["next"])  # type: ignore[call-overload]
-        self.state_next = int(state["state_next"])  # type: ignore[call-overload]
+        self.max_priority = float(state["max_priority"])
+        self.size, self.next = int(state["size"]), int(state["next"])
+        self.state_next = int(state["state_next"])
 
 
 def features_rows(features: Features, agents: np.ndarray) -> tuple[np.ndarray, ...]:
     """Flatten the given agents' features to (E * len(agents), ...) rows, episode-major."""
+    assert features.valid is not None  # stored states keep their masks (built with_valid)
     views = features.views[:, agents].reshape(-1, N_CHANNELS, WINDOW, WINDOW)
     scalars = features.scalars[:, agents].reshape(-1, features.scalars.shape[2])
     valid = features.valid[:, agents].reshape(-1, 8)

@@ -31,11 +31,12 @@ import torch.nn.functional as F
 
 from sim import CleanupEnv, FleetState, Grid, WorldConfig
 from sim.moves import pick_best, pick_random
+from sim.team import Team
 
 from ..greedy import GreedyPolicy
 from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint, save_checkpoint
 from .features import SCALAR_SETS, Features, build_features, n_scalars
-from .inference import TEAM_ID, team_q_values, torch_q
+from .inference import team_q_values, torch_q
 from .network import DuelingQNet, masked_argmax
 from .policy import DDDQLPolicy
 from .replay import PrioritizedReplay, features_rows
@@ -135,7 +136,7 @@ class Progress:
     recent_ptc: list = field(default_factory=list)
 
 
-class Team:
+class TeamLearner:
     """One team's online and target networks, optimiser and replay."""
 
     def __init__(self, name: str, cfg: TrainConfig):
@@ -143,7 +144,7 @@ class Team:
         self.net = DuelingQNet(cfg.channels, cfg.hidden, cfg.scalar_set)
         self.target = copy.deepcopy(self.net)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
-        self.replay = PrioritizedReplay(cfg.buffer, cfg.alpha, seed=cfg.seed + TEAM_ID[name],
+        self.replay = PrioritizedReplay(cfg.buffer, cfg.alpha, seed=cfg.seed + Team.from_label(name),
                                         n_scalars=n_scalars(cfg.scalar_set))
         self.last_loss = float("nan")
 
@@ -210,8 +211,8 @@ class Trainer:
         self.world = WorldConfig.preset("paper", **cfg.world)
         torch.manual_seed(cfg.seed)  # the networks' initial weights: --seed reproduces a run
         self.env = CleanupEnv(grid, self.world, n_envs=cfg.n_envs, with_rewards=True)
-        self.teams = {name: Team(name, cfg) for name in TEAMS}
-        self.team_agents = {n: np.flatnonzero(self.env.fleet.team == TEAM_ID[n]) for n in TEAMS}
+        self.teams = {name: TeamLearner(name, cfg) for name in TEAMS}
+        self.team_agents = {n: np.flatnonzero(self.env.fleet.team == Team.from_label(n)) for n in TEAMS}
         self.greedy = GreedyPolicy(seed=cfg.seed + 17)
         self.rng = np.random.default_rng(cfg.seed)
         self.progress = Progress()

@@ -402,7 +402,7 @@ class SitlBoat:
             self._port = self._udp.get_extra_info("sockname")[1]
             if self._gcs_port is not None:
                 gcs = (LOOPBACK, self._gcs_port)
-                self._peers[gcs] = self._new_peer(lambda data, a=gcs: self._udp.sendto(data, a))
+                self._peers[gcs] = self._new_peer(lambda data: self._udp_send(data, gcs))
         else:
             self._server = await asyncio.start_server(self._tcp_client, LOOPBACK, self._port)
             self._port = self._server.sockets[0].getsockname()[1]
@@ -514,8 +514,12 @@ class SitlBoat:
     def _udp_received(self, data: bytes, addr: tuple) -> None:
         peer = self._peers.get(addr)
         if peer is None:
-            peer = self._peers[addr] = self._new_peer(lambda d, a=addr: self._udp.sendto(d, a))
+            peer = self._peers[addr] = self._new_peer(lambda d: self._udp_send(d, addr))
         self._received(peer, data)
+
+    def _udp_send(self, data: bytes, addr: tuple) -> None:
+        assert self._udp is not None  # UDP peers exist only while the endpoint is open (stop clears them)
+        self._udp.sendto(data, addr)
 
     def _new_peer(self, send: Callable[[bytes], None]) -> _Peer:
         peer = _Peer(send)
@@ -675,7 +679,9 @@ class SitlBoat:
         if self.mode == "GUIDED":
             self.guided_target = None
         elif self.mode == "AUTO":
-            distance = self.model.distance_to(*self._current_waypoint())
+            waypoint = self._current_waypoint()
+            assert waypoint is not None  # AUTO arrives only at the waypoint it was steering to
+            distance = self.model.distance_to(*waypoint)
             self._send_text(mavlink.MAV_SEVERITY_INFO,
                             f"Reached waypoint #{self.mission_index} dist {distance:.0f}m")
             self.mission_index += 1
@@ -753,9 +759,9 @@ class SitlBoat:
             if beyond >= 0:
                 breached, outside = breached | FENCE_CIRCLE, max(outside, beyond)
         if fences & FENCE_POLYGON:
-            beyond = self._polygon_breach_m()
-            if beyond is not None:
-                breached, outside = breached | FENCE_POLYGON, max(outside, beyond)
+            polygon_beyond = self._polygon_breach_m()  # None: inside (own name: beyond is a float)
+            if polygon_beyond is not None:
+                breached, outside = breached | FENCE_POLYGON, max(outside, polygon_beyond)
         return breached, outside
 
     def _polygon_breach_m(self) -> float | None:
@@ -805,7 +811,8 @@ class SitlBoat:
         self._change_mode(name)
         return True
 
-    def _avoidance_on(self) -> bool:
+    def _avoidance_on(self) -> bool | int:
+        # truthy when on; the AVOID_ENABLE bit test can give a falsy 0 rather than False
         return (int(self.parameters["AVOID_ENABLE"]) & 1 and self.mode in _AUTOPILOT_MODES
                 and self.gps_fix and bool(self._fence_effective() & (FENCE_CIRCLE | FENCE_POLYGON)))
 
@@ -998,7 +1005,8 @@ class SitlBoat:
         if handler is not None:
             handler(msg)
 
-    def _message_handlers(self) -> dict[str, Callable[[mavlink.MAVLink_message], None]]:
+    def _message_handlers(self) -> dict[str, Callable[[mavlink.MAVLink_message], object]]:
+        # handlers' results are ignored (SET_MODE's lambda passes _set_mode's result through)
         return {
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
@@ -1267,7 +1275,9 @@ class SitlBoat:
         batch, self._param_queue = (self._param_queue[:_PARAMS_PER_TICK],
                                     self._param_queue[_PARAMS_PER_TICK:])
         for index in batch:
-            self._send(self._param_value(self.parameters.name_at(index), index))
+            name = self.parameters.name_at(index)
+            assert name is not None  # the queue holds indices of the table (_on_param_list)
+            self._send(self._param_value(name, index))
 
     # -- mission protocol (vehicle side) -------------------------------------------------------
 
@@ -1291,6 +1301,7 @@ class SitlBoat:
 
     def _request_next(self, wall: float) -> None:
         up = self._upload
+        assert up is not None  # called only while an upload is in progress
         up.last_request = wall
         request = (mavlink.MAVLink_mission_request_message if self.request_style == "request"
                    else mavlink.MAVLink_mission_request_int_message)

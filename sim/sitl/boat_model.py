@@ -17,7 +17,8 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-EARTH_RADIUS_M = 6_371_008.8
+from bridge.geo import moved, offset_m
+
 _MAX_SUBSTEP_S = 0.1  # long steps (high speed-up) are split so turning stays smooth
 _GLIDE_STOP_M_S = 0.01  # below this a gliding boat is at rest
 
@@ -35,20 +36,6 @@ class BoatParams:
     accel_m_s2: float = 1.0  # ArduPilot's ATC_ACCEL_MAX; SITL's motorboat reaches it
     acceptance_radius_m: float = 2.0
     glide_drag_per_m: float = 0.23  # unpowered: dv/dt = -k v^2 (fitted to SITL's motorboat)
-
-
-def offset_m(lat: float, lon: float, to_lat: float, to_lon: float) -> tuple[float, float]:
-    """(north, east) metres from (lat, lon) to (to_lat, to_lon) on the local tangent plane."""
-    north = math.radians(to_lat - lat) * EARTH_RADIUS_M
-    east = math.radians(to_lon - lon) * EARTH_RADIUS_M * math.cos(math.radians(lat))
-    return north, east
-
-
-def moved(lat: float, lon: float, north_m: float, east_m: float) -> tuple[float, float]:
-    """The point ``north_m``/``east_m`` metres away from (lat, lon)."""
-    dlat = math.degrees(north_m / EARTH_RADIUS_M)
-    dlon = math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat))))
-    return lat + dlat, lon + dlon
 
 
 def point_in_polygon(lat: float, lon: float, polygon: Sequence[tuple[float, float]]) -> bool:

@@ -40,7 +40,7 @@ mission:
   step_seconds: 30.0
 zenoh:
   mode: peer
-  endpoints: ["tcp/127.0.0.1:7447"]
+  connect: ["tcp/127.0.0.1:7447"]
 policy:
   scout: greedy
   cleaner: checkpoints/cleaner.pt

@@ -24,7 +24,7 @@ mission:
   step_timeout_s: 60.0
 zenoh:
   mode: peer
-  endpoints: ["tcp/127.0.0.1:7457"]
+  connect: ["tcp/127.0.0.1:7457"]
 policy:
   scout: greedy
   cleaner: greedy
