@@ -28,7 +28,8 @@ from policies.dddql.features import build_features, n_scalars
 from policies.dddql.inference import one_blas_thread, team_q_values, torch_q
 from policies.dddql.network import DuelingQNet
 from policies.dddql.policy import DDDQLPolicy, checkpoints_for_grid
-from policies.dddql.train import TrainConfig, Trainer
+from policies.dddql.train import Trainer
+from policies.dddql.train_config import TrainConfig
 from sim import CleanupEnv, WorldConfig, load_grid
 from sim.moves import pick_best
 

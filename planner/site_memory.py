@@ -132,7 +132,7 @@ class MemoryEstimate:
 
 def estimate_memory(measures: SiteMeasures, cell_size_m: float) -> MemoryEstimate:
     """The memory a site takes at ``cell_size_m``, table by table; allocates nothing big."""
-    from .site import grid_shape, metres_to_cells  # the loader's own rules (no import cycle)
+    from .site_grid import grid_shape, metres_to_cells  # the loader's own rules (no import cycle)
 
     h, w = grid_shape(measures.bounds_utm, cell_size_m)
     n = h * w

@@ -124,7 +124,7 @@ def test_the_train_command_line_is_generated_from_train_config() -> None:
     what is parsed is what the run gets."""
     import dataclasses
 
-    from policies.dddql.train import TrainConfig
+    from policies.dddql.train_config import TrainConfig
 
     parser = cli.build_parser()
     train = parser._subparsers._group_actions[0].choices["train"]

@@ -19,7 +19,8 @@ from policies.dddql.features import SCALAR_SETS, WINDOW, build_features
 from policies.dddql.network import DuelingQNet, masked_argmax
 from policies.dddql.policy import DDDQLPolicy
 from policies.dddql.replay import PrioritizedReplay, SumTree
-from policies.dddql.train import TrainConfig, Trainer, double_dqn_target
+from policies.dddql.train import Trainer, double_dqn_target
+from policies.dddql.train_config import TrainConfig
 from sim import CleanupEnv, WorldConfig
 from sim.moves import pick_random
 
@@ -429,7 +430,7 @@ def test_resume_with_another_validation_protocol_rescores_the_kept_best(tmp_path
     after the checkpoint it resumes from."""
     import csv
 
-    from policies.dddql.train import LOG_COLUMNS
+    from policies.dddql.run_log import LOG_COLUMNS
 
     out = tmp_path / "run"
     common = {"map": "room", "variant": "plain", "out": str(out), "n_envs": 8, "buffer": 5_000,

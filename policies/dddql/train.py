@@ -20,10 +20,9 @@ import copy
 import csv
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -35,92 +34,15 @@ from sim.team import Team
 
 from ..greedy import GreedyPolicy
 from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint, save_checkpoint
-from .features import SCALAR_SETS, Features, build_features, n_scalars
+from .features import Features, build_features, n_scalars
 from .inference import team_q_values, torch_q
 from .network import DuelingQNet, masked_argmax
 from .policy import DDDQLPolicy
 from .replay import PrioritizedReplay, features_rows
+from .run_log import LOG_COLUMNS, drop_log_rows_after, plot_learning_curve, upgrade_log_header
+from .train_config import TRAIN_SEED_LIMIT, TrainConfig
 
 VALIDATION_SEED0 = 5 * 10**16
-TRAIN_SEED_LIMIT = 10**16
-VARIANTS = ("plain", "greedy-guided")
-LOG_COLUMNS = ["elapsed_s", "env_steps", "episodes", "updates", "epsilon", "loss_scout",
-               "loss_cleaner", "recent_ptc", "validation_ptc", "env_steps_per_s", "updates_per_s",
-               "lr"]
-
-
-def knob(default: Any, help: str, *, flag: str | None = None, kind: str | None = None,
-         choices: Sequence[str] | None = None) -> Any:
-    """A TrainConfig field with its command-line flag and help text: ``trashfleet train`` is
-    generated from these (one declaration per knob). ``flag`` defaults to the field name with
-    dashes; ``kind`` "duration" takes 2h / 45m / 90s for seconds, "negate" makes a True
-    default a --no-... switch."""
-    return field(default=default,
-                 metadata={"help": help, "flag": flag, "kind": kind, "choices": choices})
-
-
-@dataclass
-class TrainConfig:
-    """Every knob of a training run (saved with its checkpoints)."""
-
-    map: str = knob("", "0/1 CSV map (1 = water), YAML sidecar")
-    variant: str = knob("greedy-guided", "exploration: plain (epsilon-greedy, random moves) or "
-                        "greedy-guided (half Greedy, half random; replay prefilled by Greedy)",
-                        choices=VARIANTS)
-    out: str = knob("runs/dddql", "run folder (log, checkpoints, curves)")
-    budget_seconds: float = knob(2 * 3600.0, "wall-clock budget, e.g. 2h or 45m",
-                                 flag="--budget", kind="duration")
-    max_env_steps: int = knob(0, "step budget (0: none)")
-    seed: int = knob(0, "training seed (episodes, networks, exploration)")
-    n_envs: int = knob(32, "episodes stepped at once", flag="--envs")
-    buffer: int = knob(300_000, "replay size per team (transitions)")
-    batch: int = knob(128, "transitions per update")
-    lr: float = knob(1e-4, "learning rate")
-    lr_end: float | None = knob(None, "learning rate at the end of the budget (default: --lr, "
-                                "constant)")
-    lr_decay_start: float = knob(0.0, "fraction of the budget where the linear lr decay starts")
-    gamma: float = knob(0.99, "discount")
-    n_step: int = knob(1, "steps summed in each stored return (targets bootstrap with "
-                       "gamma**n_step)")
-    alpha: float = knob(0.2, "prioritized replay: priority exponent")
-    beta0: float = knob(0.4, "prioritized replay: initial importance-sampling exponent")
-    eps_start: float = knob(1.0, "exploration probability at the start")
-    eps_end: float = knob(0.05, "exploration probability at the end of its decay")
-    eps_fraction: float = knob(0.5, "fraction of the budget over which epsilon decays")
-    updates_per_step: int = knob(1, "updates per team per batched env step")
-    target_every: int = knob(1000, "updates between target-network copies")
-    reward_scale: float = knob(0.02, "rewards are multiplied by this (keeps Q near 1)")
-    prefill_share: float = knob(0.2, "greedy-guided: share of each replay filled by Greedy "
-                                "first")
-    learning_starts: int = knob(5_000, "plain: transitions per team before learning")
-    eval_every_seconds: float = knob(300.0, "validation interval", flag="--eval-every",
-                                     kind="duration")
-    eval_episodes: int = knob(32, "validation episodes per evaluation")
-    checkpoint_every_seconds: float = knob(600.0, "checkpoint interval",
-                                           flag="--checkpoint-every", kind="duration")
-    save_replay: bool = knob(True, "do not write the replay with checkpoints (resume refills "
-                             "it)", flag="--no-replay-save", kind="negate")
-    threads: int = knob(1, "torch CPU threads")
-    channels: int = knob(32, "network: convolution channels")
-    hidden: int = knob(256, "network: hidden units")
-    scalar_set: str = knob("base", "network scalars: base (4), move-hints (+ d(p) now and per "
-                           "move), path-hints (the same on sailing distance) or explore-hints "
-                           "(path hints + sailing distance to uncovered water)",
-                           choices=tuple(sorted(SCALAR_SETS)))
-    world: dict = field(default_factory=dict)  # WorldConfig overrides (--preset, --set)
-
-    def __post_init__(self) -> None:
-        if self.lr_end is None:
-            self.lr_end = self.lr
-        if self.variant not in VARIANTS:
-            raise ValueError(f"variant must be one of {VARIANTS}, got '{self.variant}'")
-        if not 0.0 <= self.lr_decay_start < 1.0:
-            raise ValueError(f"lr_decay_start must be in [0, 1), got {self.lr_decay_start}")
-        if self.n_step < 1:
-            raise ValueError(f"n_step must be at least 1, got {self.n_step}")
-        n_scalars(self.scalar_set)  # raises on an unknown set
-        if self.eval_episodes < 1:
-            raise ValueError(f"eval_episodes must be at least 1, got {self.eval_episodes}")
 
 
 @dataclass
@@ -514,67 +436,3 @@ class Trainer:
                 f"({steps_rate:.0f}/s) | updates {p.updates} ({upd_rate:.1f}/s) | {phase} | "
                 f"loss S {self.teams['scout'].last_loss:.4f} C {self.teams['cleaner'].last_loss:.4f}"
                 f" | recent PTC {recent:.1f}{val}")
-
-
-def upgrade_log_header(log_csv: Path) -> None:
-    """A log written before a column was added gets the current header (old rows padded with
-    blanks), so that a resumed run appends rows that line up with it."""
-    if not log_csv.is_file():
-        return
-    with open(log_csv, newline="") as fh:
-        rows = list(csv.reader(fh))
-    if not rows or rows[0] == LOG_COLUMNS:
-        return
-    if rows[0] != LOG_COLUMNS[: len(rows[0])]:
-        raise ValueError(f"{log_csv}: unexpected columns {rows[0]}, expected {LOG_COLUMNS}")
-    pad = [""] * (len(LOG_COLUMNS) - len(rows[0]))
-    with open(log_csv, "w", newline="") as fh:
-        csv.writer(fh).writerows([LOG_COLUMNS] + [r + pad for r in rows[1:]])
-
-
-def drop_log_rows_after(log_csv: Path, elapsed: float) -> int:
-    """Remove the rows logged after ``elapsed`` seconds (a run interrupted after its last
-    checkpoint logged on, then the resume went back to that checkpoint), so that the log holds
-    one timeline; -> how many rows were dropped."""
-    if not log_csv.is_file():
-        return 0
-    with open(log_csv, newline="") as fh:
-        header, *rows = [r for r in csv.reader(fh) if r]
-    try:
-        kept = [r for r in rows if float(r[0]) <= elapsed]
-    except ValueError as exc:
-        raise ValueError(f"{log_csv}: a row's elapsed_s is not a number ({exc}); the log is "
-                         f"damaged: repair or move it before resuming") from None
-    if len(kept) < len(rows):
-        with open(log_csv, "w", newline="") as fh:
-            csv.writer(fh).writerows([header, *kept])
-    return len(rows) - len(kept)
-
-
-def plot_learning_curve(log_csv: Path, png: Path) -> None:
-    """Training PTC (recent episodes) and validation PTC against env steps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
-
-    with open(log_csv, newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        return
-    steps = np.array([float(r["env_steps"]) for r in rows])
-    recent = np.array([float(r["recent_ptc"]) for r in rows])
-    val = [(float(r["env_steps"]), float(r["validation_ptc"])) for r in rows if r["validation_ptc"]]
-    fig = Figure(figsize=(8, 4.5))
-    ax = fig.add_subplot()
-    ax.plot(steps, recent, label="training episodes (last 200, with exploration)", alpha=0.6)
-    if val:
-        ax.plot(*zip(*val, strict=True), "o-", label="validation episodes (greedy in Q)")
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("PTC at episode end (%)")
-    ax.set_ylim(0, 100)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
-    ax.set_title(f"DDDQL learning curve ({log_csv.parent.name})")
-    fig.tight_layout()
-    fig.savefig(png, dpi=110)

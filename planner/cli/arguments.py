@@ -1,0 +1,151 @@
+"""Arguments several commands share: the world options, map loading, durations, and options
+generated from a config dataclass (one declaration per knob, with its help text)."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from .dispatch import CliError
+
+
+def add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    """--preset, --scout-radius and --set KEY=VALUE: every WorldConfig value is settable."""
+    parser.add_argument(
+        "--preset",
+        default="paper",
+        help="world parameter set: paper (default; docs/world.md), paper_text (scout radius 6) or "
+        "authors_code (the authors' code's reset rule: launch discs not marked covered)",
+    )
+    parser.add_argument(
+        "--scout-radius", type=float, help="scout vision radius in cells (paper preset: 4)"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one WorldConfig field, e.g. --set episode_length=50 (repeatable)",
+    )
+
+
+def world_config(args: argparse.Namespace) -> Any:
+    """The WorldConfig the arguments ask for, or CliError naming the bad value."""
+    import yaml
+    from pydantic import ValidationError
+
+    from sim import WorldConfig
+
+    overrides: dict[str, object] = {}
+    for item in args.overrides:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise CliError(f"--set expects KEY=VALUE, got '{item}'")
+        overrides[key.strip()] = yaml.safe_load(value)  # numbers, lists like [0.01, 0.1]
+    if args.scout_radius is not None:
+        overrides["scout_radius"] = args.scout_radius
+    try:
+        return WorldConfig.preset(args.preset, **overrides)
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in err['loc']) or 'config'}: {err['msg']}"
+            for err in exc.errors()
+        )
+        raise CliError(f"bad world parameter ({problems})") from None
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def load_map(path: str) -> Any:
+    """The grid of a 0/1 CSV map (with its YAML sidecar), or CliError saying what is wrong."""
+    import yaml
+
+    from sim import MapError, load_grid
+
+    try:
+        return load_grid(path)
+    except MapError as exc:
+        raise CliError(str(exc)) from None
+    except yaml.YAMLError as exc:
+        raise CliError(f"map sidecar of {path} is not valid YAML: {exc}".splitlines()[0]) from None
+    except OSError as exc:
+        raise CliError(f"cannot read map file {path}: {exc.strerror}") from None
+
+
+def parse_duration(text: str) -> float:
+    """'2h', '30m', '90s', '1h30m' or plain seconds -> seconds."""
+    import re
+
+    parts = re.fullmatch(r"\s*(?:(\d+(?:\.\d+)?)h)?\s*(?:(\d+(?:\.\d+)?)m)?\s*(?:(\d+(?:\.\d+)?)s?)?\s*", text)
+    if not text.strip() or parts is None:
+        raise CliError(f"--budget expects a duration like 2h, 45m, 90s or 1h30m, got '{text}'")
+    h, m, sec = (float(x) if x else 0.0 for x in parts.groups())
+    return h * 3600 + m * 60 + sec
+
+
+
+def config_arguments(parser: argparse.ArgumentParser, config: type, *,
+                     required: Sequence[str] = (), skip: Sequence[str] = ()) -> None:
+    """One option per field of the dataclass ``config`` (see ``policies.dddql.train_config.knob``:
+    its metadata holds the flag, help, kind and choices); the defaults are the field's."""
+    import dataclasses
+
+    for f in dataclasses.fields(config):
+        if f.name in skip:
+            continue
+        meta, flag = f.metadata, _flag(f)
+        kind = meta.get("kind")
+        if kind == "negate":
+            parser.add_argument(flag, dest=f.name, action="store_false", help=meta["help"])
+            continue
+        shown = "" if f.default in (None, "") else f" ({_shown(f.default, kind)})"
+        parser.add_argument(flag, dest=f.name, required=f.name in required,
+                            metavar=None if meta.get("choices") else
+                            flag.removeprefix("--").upper().replace("-", "_"),
+                            type=_parser_for(f, kind), choices=meta.get("choices"),
+                            default=None if f.name in required else f.default,
+                            help=meta.get("help", "") + ("" if f.name in required else shown))
+
+
+def config_from_arguments(config: type, args: argparse.Namespace, **fixed: Any) -> Any:
+    """The dataclass ``config`` built from the options :func:`config_arguments` declared
+    (``fixed`` fields come from elsewhere); CliError names a value it refuses."""
+    import dataclasses
+
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(config)
+              if f.name not in fixed and hasattr(args, f.name)}
+    try:
+        return config(**values, **fixed)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _flag(f: Any) -> str:
+    return f.metadata.get("flag") or "--" + f.name.replace("_", "-")
+
+
+def _shown(default: Any, kind: str | None) -> str:
+    if kind == "duration":
+        hours, rest = divmod(int(default), 3600)
+        return f"{hours}h" if not rest else f"{default / 60:g}m"
+    return f"{default:g}" if isinstance(default, float) else str(default)
+
+
+def _duration_argument(text: str) -> float:
+    try:
+        return parse_duration(text)
+    except CliError:  # argparse reports it with the option's name, exit 2
+        raise argparse.ArgumentTypeError(f"expects a duration like 2h, 45m, 90s or 1h30m, "
+                                         f"got '{text}'") from None
+
+
+def _parser_for(f: Any, kind: str | None) -> Callable[[str], Any]:
+    if kind == "duration":
+        return _duration_argument
+    if f.type in ("int", int):
+        return int
+    if f.type in ("float", float, "float | None"):
+        return float
+    return str
