@@ -18,8 +18,14 @@ A command reports a user mistake by raising :class:`CliError`: ``main`` prints i
 """
 
 from . import evaluate, mission, train  # noqa: F401  (each registers its commands)
-from .arguments import (add_world_arguments, config_arguments, config_from_arguments, load_map,
-                        parse_duration, world_config)
+from .arguments import (
+    add_world_arguments,
+    config_arguments,
+    config_from_arguments,
+    load_map,
+    parse_duration,
+    world_config,
+)
 from .dispatch import COMMANDS, CliError, build_parser, main, register
 
 __all__ = ["COMMANDS", "CliError", "add_world_arguments", "build_parser", "config_arguments",
