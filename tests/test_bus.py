@@ -475,7 +475,12 @@ async def test_a_flood_faster_than_the_loop_is_dropped_unread_and_counted(
             def flood_while_the_loop_is_blocked() -> None:
                 for _ in range(sent):
                     noisy.put(payload)
-                time.sleep(1.0)  # let zenoh hand every sample to the subscriber
+                # The loop stays blocked until zenoh's thread has handed over every sample
+                # (queued for the loop or dropped at the cap); the deadline only guards a hang,
+                # should zenoh itself drop some: the test waits on counts, not on a duration.
+                deadline = time.monotonic() + LIMIT_S
+                while bus._pending + bus._overload < sent and time.monotonic() < deadline:
+                    time.sleep(0.01)
 
             flood_while_the_loop_is_blocked()  # blocks the loop: nothing is delivered meanwhile
             await eventually(lambda: bus._pending == 0, "the backlog drained")

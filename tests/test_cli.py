@@ -109,7 +109,8 @@ def test_resume_continues_the_counters(tiny_map, tmp_path) -> None:
     assert cli.main([*base, "--budget", "6s", "--resume"]) == 0
     second = json.loads((run / "last.json").read_text())
     assert second["env_steps"] > first["env_steps"] and second["updates"] >= first["updates"]
-    assert second["training_wall_seconds"] >= 6
+    # the resumed run carries the first one's clock on (its budget is the total, not a new one)
+    assert second["training_wall_seconds"] > first["training_wall_seconds"]
 
 
 def test_train_errors_are_one_line(tiny_map, tmp_path, capsys) -> None:
