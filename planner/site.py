@@ -42,7 +42,7 @@ from shapely.ops import unary_union
 from policies.registry import PolicyRef, parse_policy_ref
 from sim.config import Fleet
 from sim.grid import Grid
-from sim.team import TEAM_LABELS, Team
+from sim.team import TEAM_LABELS, Team, TeamName
 
 from .site_grid import AreaFence, SiteGrid, grid_shape, map_coords, metres_to_cells, utm_epsg
 from .site_memory import (
@@ -88,7 +88,7 @@ class Vehicle:
 
     index: int
     id: str
-    team: str
+    team: TeamName
     mavlink: str
     sysid: int
     speed_mps: float
@@ -265,8 +265,8 @@ def _signing_keys(config: SiteConfig, base_dir: Path, report: ProblemReport) -> 
                 read[file] = None
                 report.add(loc, f"cannot use {file!r} as a MAVLink signing key: "
                            f"{getattr(exc, 'strerror', None) or exc}")
-        if read[file] is not None:
-            keys[v.sysid] = read[file]
+        if (key := read[file]) is not None:
+            keys[v.sysid] = key
     return keys
 
 

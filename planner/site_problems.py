@@ -9,6 +9,7 @@ from typing import Any, get_args
 
 import yaml
 from pydantic import BaseModel
+from pydantic_core import ErrorDetails
 
 from .site_schema import (
     SiteConfig,
@@ -161,7 +162,7 @@ def _find_model(annotation: Any) -> type[BaseModel] | None:
     return None
 
 
-def pydantic_problem(err: dict[str, Any], report: ProblemReport) -> None:
+def pydantic_problem(err: ErrorDetails, report: ProblemReport) -> None:
     loc = tuple(err["loc"])
     kind, msg = err["type"], err["msg"]
     if kind == "missing":

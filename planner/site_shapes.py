@@ -52,6 +52,7 @@ def load_shapes(area: AreaConfig, base_dir: Path, report: ProblemReport) -> _Sha
     elif area.geojson is not None:
         shapes = _load_geojson(base_dir / area.geojson, ("area", "geojson"), report)
     else:
+        assert area.qgc_plan is not None  # AreaConfig validates that exactly one source is given
         shapes = _load_plan(base_dir / area.qgc_plan, ("area", "qgc_plan"), report)
     for i, ring in enumerate(area.holes):
         shapes.holes.append((("area", "holes", i), f"hole {i}", ring_polygon(ring)))
@@ -82,7 +83,7 @@ def _load_geojson(file: Path, loc: Loc, report: ProblemReport) -> _Shapes:
         report.add(loc, f"{file.name}: crs {crs!r}; expected WGS84 lon/lat (RFC 7946 GeoJSON)")
         return _Shapes()
     if obj["type"] == "FeatureCollection":
-        features = obj.get("features") if isinstance(obj.get("features"), list) else []
+        features = found if isinstance(found := obj.get("features"), list) else []
         geoms = [f.get("geometry") if isinstance(f, dict) else None for f in features]
     elif obj["type"] == "Feature":
         geoms = [obj.get("geometry")]

@@ -184,6 +184,12 @@ def configure_site_parser(parser: argparse.ArgumentParser) -> None:
                       help="site YAML (default: the shipped default site)")
     show.add_argument("--png", type=Path, default=None, metavar="OUT",
                       help="write a picture of the grid to this PNG file")
+    export = commands.add_parser(
+        "export", help="write a site's grid as a training map (0/1 CSV + YAML sidecar)")
+    export.add_argument("path", nargs="?", type=Path, default=None,
+                        help="site YAML (default: the shipped default site)")
+    export.add_argument("--out", type=Path, required=True, metavar="CSV",
+                        help="the CSV to write (its sidecar goes beside it, same stem)")
     parser.set_defaults(func=run_site)
 
 
@@ -196,10 +202,11 @@ def add_site_parser(subparsers: argparse._SubParsersAction) -> argparse.Argument
 
 def run_site(args: argparse.Namespace) -> int:
     """Run a ``site`` sub-command: 0 when the site is valid, 2 (errors on stderr) when not."""
-    if args.site_command != "show":  # only one so far; argparse already rejects others
-        raise ValueError(f"unknown site command {args.site_command!r}")
     path = args.path or default_site_path()
     try:
+        if args.site_command == "export":
+            print(f"Map       {export_site_grid(load_site(path), args.out)}")
+            return 0
         print(show_site(path, args.png))
     except SiteConfigError as exc:
         print(exc, file=sys.stderr)
@@ -207,3 +214,11 @@ def run_site(args: argparse.Namespace) -> int:
     if args.png is not None:
         print(f"Picture   {args.png}")
     return 0
+
+
+def export_site_grid(site: Site, csv_path: str | Path) -> Path:
+    """Write the site's grid and deployment cells as a map for ``trashfleet train``/``eval``."""
+    from sim.grid import save_grid
+
+    return save_grid(site.geo.grid(site.deploy_cells), csv_path, site=str(site.path),
+                     cell_size_m=site.cell_size_m)

@@ -45,6 +45,11 @@ class WorldConfig(BaseModel):
         description="mark the launch discs covered at reset (docs/world.md); False: the authors' code, "
         "which fuses them into the model but marks water covered only from the first step on",
     )
+    hop_over_land: bool = Field(
+        default=False,
+        description="a move needs only its target cell on water, so a scout hops over a 1-cell "
+        "strip of land (the authors' code); False: every cell it passes over must be water too",
+    )
     c_alpha: float = 1.0
     c_beta: float = 2.0
     c_gamma: float = 1.0
@@ -66,7 +71,7 @@ class WorldConfig(BaseModel):
         presets: dict[str, dict[str, object]] = {
             "paper": {},
             "paper_text": {"scout_radius": 6.0},
-            "authors_code": {"cover_at_reset": False},
+            "authors_code": {"cover_at_reset": False, "hop_over_land": True},
         }
         key = name.replace("-", "_")
         if key not in presets:
@@ -84,13 +89,15 @@ class Fleet:
     team: np.ndarray
     speed: np.ndarray
     radius: np.ndarray
+    hop_over_land: bool = False  # WorldConfig.hop_over_land: moves need only a water target
 
     @classmethod
     def from_counts(cls, n_scouts: int, n_cleaners: int, config: WorldConfig) -> Fleet:
         team = np.array([SCOUT] * n_scouts + [CLEANER] * n_cleaners, dtype=np.int64)
         speed = np.where(team == SCOUT, config.scout_speed, config.cleaner_speed)
         radius = np.where(team == SCOUT, config.scout_radius, config.cleaner_radius).astype(float)
-        return cls(team=team, speed=speed.astype(np.int64), radius=radius)
+        return cls(team=team, speed=speed.astype(np.int64), radius=radius,
+                   hop_over_land=config.hop_over_land)
 
     @property
     def n(self) -> int:

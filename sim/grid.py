@@ -89,19 +89,18 @@ class Grid:
         return cells[..., 0] * self.shape[1] + cells[..., 1]
 
     # -- moves -----------------------------------------------------------------------------
-    def move_table(self, speed: int) -> np.ndarray:
+    def move_table(self, speed: int, hop_over_land: bool = False) -> np.ndarray:
         """(n_cells, 8) flat target of each action, or -1 where the move is invalid.
 
         A move of ``speed`` cells is valid when every cell it passes over and its target are
-        water and on the map (a scout cannot hop over a strip of land).
+        water and on the map (a scout cannot hop over a strip of land); with
+        ``hop_over_land`` (the authors' code) only the target must be water and on the map.
         """
-        return self._move_tables(speed)
-
-    def _move_tables(self, speed: int) -> np.ndarray:
         cache = self.__dict__.setdefault("_move_cache", {})
-        if speed not in cache:
-            cache[speed] = _build_move_table(self.mask, speed)
-        return cache[speed]
+        key = (speed, hop_over_land and speed > 1)
+        if key not in cache:
+            cache[key] = _build_move_table(self.mask, speed, hop_over_land)
+        return cache[key]
 
     # -- vision ------------------------------------------------------------------------------
     def disc_offsets(self, radius: float) -> np.ndarray:
@@ -213,13 +212,13 @@ def disc_table_bytes(n_cells: int, radius: float) -> int:
     return n_cells * disc_size(radius) * INDEX_BYTES
 
 
-def _build_move_table(mask: np.ndarray, speed: int) -> np.ndarray:
+def _build_move_table(mask: np.ndarray, speed: int, hop_over_land: bool = False) -> np.ndarray:
     h, w = mask.shape
     rows, cols = np.divmod(np.arange(h * w), w)
     table = np.full((h * w, N_ACTIONS), -1, dtype=np.int64)
     for a, (dr, dc) in enumerate(ACTION_DELTAS):
         ok = mask.ravel().copy()
-        for step in range(1, speed + 1):
+        for step in (speed,) if hop_over_land else range(1, speed + 1):
             r, c = rows + dr * step, cols + dc * step
             inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
             ok &= inside
@@ -319,7 +318,8 @@ def _build_shore_lookup(grid: Grid, side: int = SHORE_LOOKUP_SIDE) -> tuple[np.n
 
 
 def load_grid(path: str | Path, name: str | None = None) -> Grid:
-    """Load a 0/1 CSV map (1 = water); reads a YAML sidecar of the same stem if present.
+    """Load a 0/1 CSV map (1 = water); reads a YAML sidecar of the same stem if present
+    (:func:`save_grid` writes both).
 
     The sidecar may hold ``name`` and ``deploy`` (a list of [row, col]).
     """
@@ -346,3 +346,20 @@ def load_grid(path: str | Path, name: str | None = None) -> Grid:
         label = name or str(meta.get("name", label))
         deploy = np.asarray(meta.get("deploy", deploy), dtype=np.int64).reshape(-1, 2)
     return Grid(mask=raw.astype(bool), name=label, deploy_cells=deploy)
+
+
+def save_grid(grid: Grid, path: str | Path, **meta: object) -> Path:
+    """Write ``grid`` as the map format :func:`load_grid` reads: a 0/1 CSV at ``path`` and a
+    YAML sidecar of the same stem holding its name, deployment cells and ``meta`` (e.g. where
+    it came from). Returns the CSV path; ``load_grid`` of it gives the same grid back."""
+    import yaml
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, grid.mask.astype(np.int8), fmt="%d", delimiter=",")
+    sidecar = {"name": grid.name, "map": path.name, "rows": int(grid.shape[0]),
+               "cols": int(grid.shape[1]), "water_cells": int(grid.mask.sum()),
+               "deploy": grid.deploy_cells.astype(int).tolist(), **meta}
+    path.with_suffix(".yaml").write_text(yaml.safe_dump(sidecar, sort_keys=False))
+    return path
+

@@ -222,9 +222,11 @@ def _launch_cells(water: np.ndarray, rng: np.random.Generator, n: int) -> np.nda
     if shore.sum() < n:
         return None
     centre = _pick(rng, _ramp_sites(water, shore))
+    assert centre is not None  # shore has n >= 1 cells, and _ramp_sites keeps at least those
     reached = np.zeros_like(water)
     reached[centre] = True
-    ring, taken = reached.copy(), []
+    ring = reached.copy()
+    taken: list[list[int]] = []  # [row, col] of each launch cell, in the order taken
     while ring.any() and len(taken) < n:
         cells = np.argwhere(ring & shore)
         # within a ring, nearest to the centre first (then row, col: a fixed order)

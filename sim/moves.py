@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import lru_cache
+from typing import Protocol
 
 import numpy as np
 
@@ -19,6 +20,16 @@ from .grid import STAY, Grid, move_table_bytes
 
 # chooser(agent, allowed (E, 8) bool, targets (E, 8) flat or -1) -> (E,) action or STAY
 Chooser = Callable[[int, np.ndarray, np.ndarray], np.ndarray]
+
+
+class UniformSource(Protocol):
+    """What the tie-breaking draws need: ``random(shape)`` -> uniform floats in [0, 1).
+
+    An ``np.random.Generator`` is one; so are the policies' per-episode streams
+    (``policies.base.EpisodeStreams``), which draw row e from episode e's own generator.
+    """
+
+    def random(self, size: tuple[int, ...], /) -> np.ndarray: ...
 
 
 @lru_cache(maxsize=64)
@@ -32,7 +43,8 @@ class MoveTables:
 
     def __init__(self, grid: Grid, fleet: Fleet):
         self.grid, self.fleet = grid, fleet
-        self.per_agent = [grid.move_table(int(s)) for s in fleet.speed]
+        self.per_agent = [grid.move_table(int(s), hop_over_land=fleet.hop_over_land)
+                          for s in fleet.speed]
         # (N, n_cells, 8): every agent's table, for the whole fleet's targets in one gather
         self._stacked = np.stack(self.per_agent)
         self._agent_index = np.arange(fleet.n)[None, :]
@@ -142,7 +154,7 @@ def apply_moves(tables: MoveTables, positions: np.ndarray, actions: np.ndarray) 
     return new
 
 
-def pick_best(scores: np.ndarray, allowed: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def pick_best(scores: np.ndarray, allowed: np.ndarray, rng: UniformSource) -> np.ndarray:
     """Argmax over allowed actions with ties broken uniformly at random; STAY if none allowed."""
     if scores.shape[0] == 1:
         return _pick_best_one(scores[0].tolist(), allowed[0].tolist(), rng.random(scores.shape))
@@ -166,6 +178,6 @@ def _pick_best_one(scores: list[float], allowed: list[bool], keys: np.ndarray) -
     return np.array([choice])
 
 
-def pick_random(allowed: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def pick_random(allowed: np.ndarray, rng: UniformSource) -> np.ndarray:
     """A uniformly random allowed action per episode; STAY if none allowed."""
     return pick_best(np.zeros(allowed.shape), allowed, rng)

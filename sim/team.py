@@ -30,7 +30,7 @@ class Team(IntEnum):
     def from_label(cls, label: str) -> Team:
         """The team called ``label``; a ValueError names the labels expected."""
         try:
-            return cls(TEAM_LABELS.index(label))  # type: ignore[arg-type]
+            return cls(TEAM_LABELS.index(label))
         except ValueError:
             raise ValueError(f"unknown team {label!r}: expected one of {list(TEAM_LABELS)}") from None
 

@@ -180,7 +180,8 @@ def test_authors_code_preset_from_the_eval_command_line() -> None:
         assert cli.world_config(args) == WorldConfig.preset("authors_code")
     default = cli.world_config(parser.parse_args(["eval", "--map", "m.csv"]))
     assert default.cover_at_reset and default == WorldConfig.preset("paper")
-    args = parser.parse_args(["eval", "--map", "m.csv", "--set", "cover_at_reset=false"])
+    args = parser.parse_args(["eval", "--map", "m.csv", "--set", "cover_at_reset=false",
+                              "--set", "hop_over_land=true"])
     assert cli.world_config(args) == WorldConfig.preset("authors_code")
 
 

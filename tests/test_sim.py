@@ -557,7 +557,8 @@ def test_reset_rule_presets_and_their_one_setting():
     authors = WorldConfig.preset("authors-code")
     assert authors == WorldConfig.preset("authors_code") and not authors.cover_at_reset
     assert WorldConfig.preset("paper").cover_at_reset and WorldConfig().cover_at_reset
-    assert WorldConfig.preset("authors_code", cover_at_reset=True) == WorldConfig.preset("paper")
+    assert WorldConfig.preset("authors_code", cover_at_reset=True,
+                              hop_over_land=False) == WorldConfig.preset("paper")
     assert authors.scout_radius == 4.0  # otherwise the paper world
     with pytest.raises(ValueError, match="unknown preset 'authors'"):
         WorldConfig.preset("authors")
@@ -587,3 +588,20 @@ def test_team_is_one_type_with_a_code_and_a_label() -> None:
     assert (fleet.team == Team.CLEANER).tolist() == [False, False, True]
     with pytest.raises(ValueError, match=r"expected one of \['scout', 'cleaner'\]"):
         Team.from_label("boat")
+
+
+def test_a_scout_hops_a_strip_of_land_only_in_the_authors_world() -> None:
+    """Water | land | water: a 2-cell move over the middle column is refused by docs/world.md
+    and allowed by the authors' code (``hop_over_land``); 1-cell moves are the same in both."""
+    from sim.grid import Grid
+    from sim.moves import MoveTables
+
+    mask = np.ones((3, 3), bool)
+    mask[:, 1] = False
+    grid = Grid(mask)
+    east = 2  # action 2 = +col
+    for preset, target in (("paper", -1), ("authors_code", int(grid.flat_of(np.array([1, 2]))))):
+        config = WorldConfig.preset(preset, n_scouts=1, n_cleaners=1)
+        tables = MoveTables(grid, config.fleet())
+        assert tables.per_agent[0][int(grid.flat_of(np.array([1, 0]))), east] == target, preset
+        assert tables.per_agent[1][int(grid.flat_of(np.array([1, 0]))), east] == -1, preset  # the cleaner: land

@@ -535,6 +535,18 @@ def test_site_show_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
     assert not (tmp_path / "x.png").exists()
 
 
+def test_a_site_grid_exports_as_a_training_map(tmp_path: Path, minimal: Site) -> None:
+    from planner import cli
+    from sim.grid import load_grid
+
+    out = tmp_path / "maps" / "basin.csv"
+    assert cli.main(["site", "export", str(FIX / "minimal.yaml"), "--out", str(out)]) == 0
+    grid = load_grid(out)
+    np.testing.assert_array_equal(grid.mask, minimal.geo.mask)
+    np.testing.assert_array_equal(grid.deploy_cells, minimal.deploy_cells)
+    assert grid.name == "test-basin" and out.with_suffix(".yaml").is_file()
+
+
 def test_site_command_fits_the_cli_dispatch_table() -> None:
     # planner.cli registers commands as (name, help, configure(parser), run(args))
     parser = argparse.ArgumentParser(prog="trashfleet")

@@ -6,9 +6,12 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .dispatch import CliError, register
+
+if TYPE_CHECKING:  # rich is imported only when a bar is shown (the CLI starts fast)
+    from rich.progress import Progress
 
 
 def _register_site() -> None:
@@ -160,18 +163,20 @@ class _mission_progress:
     """A rich progress bar over mission steps (the step callback), or nothing."""
 
     def __init__(self, show: bool, steps: int):
-        self.show, self.steps, self._bar = show, steps, None
+        self.show, self.steps = show, steps
+        self._bar: Progress | None = None
 
     def __enter__(self) -> Any:
         if not self.show:
             return None
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-        self._bar = Progress(TextColumn("mission"), BarColumn(),
-                             TextColumn("step {task.completed}/{task.total}"), TimeElapsedColumn())
-        self._bar.start()
-        task = self._bar.add_task("mission", total=self.steps)
-        return lambda plan: self._bar.update(task, completed=plan.step + 1)
+        bar = self._bar = Progress(TextColumn("mission"), BarColumn(),
+                                   TextColumn("step {task.completed}/{task.total}"),
+                                   TimeElapsedColumn())
+        bar.start()
+        task = bar.add_task("mission", total=self.steps)
+        return lambda plan: bar.update(task, completed=plan.step + 1)
 
     def __exit__(self, *_exc: object) -> None:
         if self._bar is not None:

@@ -15,8 +15,9 @@ thread: there numpy's multi-threaded BLAS, next to another busy process, was 6x 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from functools import lru_cache
+from typing import cast
 
 import numpy as np
 import torch
@@ -70,6 +71,17 @@ class NumpyQNets:
     evaluated with numpy: each layer is one stacked product for all T, so a fleet decision
     pays each layer's call overheads once rather than once per team."""
 
+    # (T, ...) per layer, set in __init__ from the keys of _numpy_layers (shapes there)
+    w1: np.ndarray
+    b1: np.ndarray
+    w2: np.ndarray
+    b2: np.ndarray
+    w_mix_conv: np.ndarray
+    w_mix_scalars: np.ndarray
+    b_mix: np.ndarray
+    w_q: np.ndarray
+    b_q: np.ndarray
+
     def __init__(self, nets: list[DuelingQNet]):
         layers = [_numpy_layers(net) for net in nets]
         if len({tuple(w.shape for w in layer.values()) for layer in layers}) != 1:
@@ -113,7 +125,11 @@ class NumpyQNets:
 def _numpy_layers(net: DuelingQNet) -> dict[str, np.ndarray]:
     """One network's weights rearranged for :class:`NumpyQNets`: products take rows on the
     left, conv1 reads uint8 (its 1/255 goes into the weights), conv2 reads channels-last."""
-    conv1, conv2, mix = net.trunk[0], net.trunk[2], net.mix[0]
+    # indexing a Sequential gives a bare Module: these are the layers DuelingQNet builds
+    conv1 = cast(torch.nn.Conv2d, net.trunk[0])
+    conv2 = cast(torch.nn.Conv2d, net.trunk[2])
+    mix = cast(torch.nn.Linear, net.mix[0])
+    assert conv1.bias is not None and conv2.bias is not None  # built with bias=True (the default)
     channels = conv1.out_channels
     side2 = _out_side(_out_side(WINDOW))
     mix_w = _numpy(mix.weight)  # (hidden, C * side2^2 + scalars)
@@ -165,7 +181,7 @@ class DecisionNet:
 
 
 def team_q_values(
-    q_functions: dict[str, QFunction], features: Features, team: np.ndarray
+    q_functions: Mapping[str, QFunction], features: Features, team: np.ndarray
 ) -> np.ndarray:
     """(E, N, 8) Q-values of every agent from its team's network."""
     n_envs, n_agents = features.views.shape[:2]
@@ -187,10 +203,10 @@ def team_members(team: np.ndarray) -> list[tuple[str, slice | np.ndarray]]:
 
 @lru_cache(maxsize=64)
 def _team_members(team: tuple[int, ...]) -> list[tuple[str, slice | np.ndarray]]:
-    team = np.array(team)
-    members = []
+    codes = np.array(team)
+    members: list[tuple[str, slice | np.ndarray]] = []
     for name in TEAMS:
-        agents = np.flatnonzero(team == Team.from_label(name))
+        agents = np.flatnonzero(codes == Team.from_label(name))
         if len(agents) == 0:
             continue
         contiguous = agents[-1] - agents[0] + 1 == len(agents)

@@ -8,6 +8,7 @@ about 4.1 kB) are stored once, not twice. One million transitions take about 4 G
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TypedDict
 
 import numpy as np
 
@@ -50,6 +51,25 @@ class SumTree:
             mass = np.where(go_right, mass - self.nodes[left], mass)
             node = np.where(go_right, left + 1, left)
         return np.minimum(node - self.leaf0, self.capacity - 1)
+
+
+class ReplayState(TypedDict):
+    """A :class:`PrioritizedReplay`'s contents, as :meth:`PrioritizedReplay.state_dict` gives
+    them (saved as one npz): its rings, the sum tree's nodes and the counters."""
+
+    views: np.ndarray
+    scalars: np.ndarray
+    valid: np.ndarray
+    state_index: np.ndarray
+    next_index: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    done: np.ndarray
+    tree: np.ndarray
+    max_priority: float
+    size: int
+    next: int
+    state_next: int
 
 
 class PrioritizedReplay:
@@ -117,13 +137,15 @@ class PrioritizedReplay:
         self.max_priority = max(self.max_priority, float(priority.max()))
         self.tree.update(index, priority**self.alpha)
 
-    def state_dict(self) -> dict[str, object]:
-        keys = ("views", "scalars", "valid", "state_index", "next_index", "action", "reward",
-                "done")
-        out: dict[str, object] = {k: getattr(self, k) for k in keys}
-        out.update(tree=self.tree.nodes, max_priority=self.max_priority, size=self.size,
-                   next=self.next, state_next=self.state_next)
-        return out
+    def state_dict(self) -> ReplayState:
+        """The arrays (not copies) and counters that :meth:`load_state_dict` restores."""
+        return {
+            "views": self.views, "scalars": self.scalars, "valid": self.valid,
+            "state_index": self.state_index, "next_index": self.next_index,
+            "action": self.action, "reward": self.reward, "done": self.done,
+            "tree": self.tree.nodes, "max_priority": self.max_priority, "size": self.size,
+            "next": self.next, "state_next": self.state_next,
+        }
 
     def load_state_dict(self, state: Mapping[str, np.ndarray]) -> None:
         """Restore from the arrays of a saved :meth:`state_dict` (an ``np.load`` of its npz)."""

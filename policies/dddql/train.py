@@ -144,6 +144,7 @@ class Trainer:
         # the last n_step steps (states, actions, rewards, done) not yet stored as transitions
         self._pending: list[tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]] = []
         self._episode_start = time.monotonic()
+        self._features: Features  # every agent's features now: set by run() before the loop
 
     # -- seeds ---------------------------------------------------------------------------
     def _train_seeds(self, count: int) -> np.ndarray:
@@ -170,6 +171,7 @@ class Trainer:
         cfg = self.cfg
         span = max(1e-9, 1.0 - cfg.lr_decay_start)
         share = min(1.0, max(0.0, (self.fraction_done() - cfg.lr_decay_start) / span))
+        assert cfg.lr_end is not None  # TrainConfig.__post_init__ sets the default (lr)
         return cfg.lr + share * (cfg.lr_end - cfg.lr)
 
     def beta(self) -> float:
@@ -193,13 +195,16 @@ class Trainer:
         explore = self.rng.random((n_envs, n_agents)) < epsilon
         guided = self.cfg.variant == "greedy-guided"
         use_greedy = explore & (self.rng.random((n_envs, n_agents)) < 0.5) if guided else None
-        greedy_scores = self.greedy.scores(state) if guided and use_greedy.any() else None
+        # use_greedy is None exactly when not guided
+        greedy_scores = (self.greedy.scores(state)
+                         if use_greedy is not None and use_greedy.any() else None)
 
         def chooser(agent: int, allowed: np.ndarray, _targets: np.ndarray) -> np.ndarray:
             action = pick_best(q[:, agent], allowed, self.rng)
             random = pick_random(allowed, self.rng)
             action = np.where(explore[:, agent], random, action)
             if greedy_scores is not None:
+                assert use_greedy is not None  # greedy_scores is set only when use_greedy is
                 by_greedy = pick_best(greedy_scores[:, agent], allowed, self.greedy.rng)
                 action = np.where(use_greedy[:, agent], by_greedy, action)
             return action
@@ -207,7 +212,7 @@ class Trainer:
         return state.decide(chooser)
 
     def _store_states(self, features: Features) -> dict[str, np.ndarray]:
-        ids = {}
+        ids: dict[str, np.ndarray] = {}
         for name, team in self.teams.items():
             rows = features_rows(features, self.team_agents[name])
             ids[name] = team.replay.add_states(*rows).reshape(self.cfg.n_envs, -1)

@@ -152,6 +152,7 @@ class BoatModel:
         return reached
 
     def _steer(self, dt: float, distance: float) -> float:
+        assert self.target is not None  # only called while heading to a target
         north, east = offset_m(self.lat, self.lon, *self.target)
         bearing = math.degrees(math.atan2(east, north)) % 360.0
         error = (bearing - self.heading_deg + 180.0) % 360.0 - 180.0
