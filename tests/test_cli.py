@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,6 +119,21 @@ def test_train_errors_are_one_line(tiny_map, tmp_path, capsys) -> None:
     assert "argument --budget: expects a duration" in capsys.readouterr().err
     assert cli.main(["train", "--map", str(tiny_map), "--out", str(tmp_path / "x"), "--resume"]) == 2
     assert "no train_state.pt" in capsys.readouterr().err
+
+
+def test_train_on_a_site_takes_its_grid_and_fleet(tmp_path, capsys) -> None:
+    site = Path(__file__).parents[1] / "field_configs" / "plymouth_sound.yaml"
+    run = tmp_path / "run"
+    assert cli.main(["train", "--site", str(site), "--out", str(run), "--budget", "3s",
+                     "--envs", "2", "--buffer", "1000", "--eval-episodes", "2"]) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["map"] == str(site)
+    assert config["world"] | {"n_scouts": 2, "n_cleaners": 2, "scout_radius": 4.0} == config["world"]
+    assert json.loads((run / "best.json").read_text())["grid"] == "plymouth-sound"
+    for argv, says in ((["--map", "m.csv", "--site", str(site)], "not both"),
+                       ([], "give --map"), (["--map", "generated:0"], "N >= 1")):
+        assert cli.main(["train", *argv, "--out", str(tmp_path / "x")]) == 2
+        assert says in capsys.readouterr().err
 
 
 def test_the_train_command_line_is_generated_from_train_config() -> None:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import heapq
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,7 +23,7 @@ from policies.dddql.policy import DDDQLPolicy
 from policies.dddql.replay import PrioritizedReplay, SumTree
 from policies.dddql.train import Trainer, double_dqn_target
 from policies.dddql.train_config import TrainConfig
-from sim import CleanupEnv, WorldConfig
+from sim import CleanupEnv, WorldConfig, load_grid
 from sim.moves import pick_random
 
 from .conftest import grid_from_text
@@ -463,3 +465,58 @@ def test_resume_with_another_validation_protocol_rescores_the_kept_best(tmp_path
     assert all(r[LOG_COLUMNS.index("lr")] == "" for r in table[1:3])
     assert all(float(r[0]) < 1e6 for r in table[1:])
     assert any("dropped 1 rows" in line for line in lines), lines
+
+
+def test_a_pooled_run_draws_maps_and_fleet_sizes_and_validates_on_each_map(tmp_path):
+    """Two maps, fleets of 1-2 scouts x 1-2 cleaners, two slots: every slot changes task each
+    episode length, each task's fleet is within the ranges, and both maps are validated."""
+    tiny = load_grid(Path(__file__).parent / "golden" / "tiny_port.csv")
+    cfg = TrainConfig(map="room,tiny", variant="plain", out=str(tmp_path / "run"),
+                      budget_seconds=1e9, max_env_steps=8 * 30, n_envs=8, slots=2,
+                      fleet_sizes="1-2x1-2", buffer=5_000, learning_starts=100,
+                      eval_every_seconds=1e9, eval_episodes=4, checkpoint_every_seconds=1e9,
+                      save_replay=False, world={**ROOM_WORLD, "episode_length": 10})
+    trainer = Trainer([room_grid(), tiny], cfg, log=lambda _line: None)
+    seen: list[tuple[str, int, int]] = []
+    start_slot = trainer._start_slot
+
+    def recording(index: int, n_envs: int):
+        slot = start_slot(index, n_envs)
+        seen.append((slot.env.grid.name, int(slot.fleet.is_scout.sum()),
+                     int(slot.fleet.is_cleaner.sum())))
+        return slot
+
+    trainer._start_slot = recording
+    result = trainer.run()
+    assert [g.name for g in trainer.validation] == ["room", "tiny_port"]
+    assert len(seen) >= 2 * 3  # 2 slots x (the start + a new task every 10 steps of 30)
+    assert {name for name, _, _ in seen} == {"room", "tiny_port"}
+    assert all(1 <= s <= 2 and 1 <= c <= 2 for _, s, c in seen)
+    assert len({(s, c) for _, s, c in seen}) > 1
+    assert result["updates"] > 0 and min(len(t.replay) for t in trainer.teams.values()) > 100
+    meta = json.loads((tmp_path / "run" / "last.json").read_text())
+    assert meta["fleet"] == {"sizes": "1-2x1-2"} and meta["validation_maps"] == ["room", "tiny_port"]
+
+
+def test_generated_pools_validate_on_their_own_harbours_and_fleet_sizes_parse() -> None:
+    from policies.dddql.curriculum import (
+        VALIDATION_HARBOUR_SEEDS,
+        FleetSizes,
+        generated_training_maps,
+        validation_maps,
+    )
+    from sim.harbour import HELDOUT_SEEDS, TRAIN_SEEDS
+
+    pool = [room_grid(), *generated_training_maps(2, run_seed=3)]
+    seeds = [int(g.name.removeprefix("harbour-")) for g in pool[1:]]
+    assert all(s in TRAIN_SEEDS for s in seeds) and len(set(seeds)) == 2
+    names = [g.name for g in validation_maps(pool)]
+    assert names == ["room", *(f"harbour-{s}" for s in VALIDATION_HARBOUR_SEEDS)]
+    assert not set(VALIDATION_HARBOUR_SEEDS) & (set(HELDOUT_SEEDS) | set(seeds))
+    assert [g.name for g in validation_maps([room_grid()])] == ["room"]  # nothing generated
+    assert FleetSizes.parse("1-6x2") == FleetSizes((1, 6), (2, 2))
+    rng = np.random.default_rng(0)
+    assert all(sum(FleetSizes.parse("1-6x1-6").sample(rng, 4)) <= 4 for _ in range(50))
+    for bad in ("6", "0-2x1", "3-1x2"):
+        with pytest.raises(ValueError, match="fleet sizes"):
+            FleetSizes.parse(bad)

@@ -1,9 +1,12 @@
-"""``trashfleet train``: the DDDQL teams on a map (checkpoints, log, learning curve)."""
+"""``trashfleet train``: the DDDQL teams on one map or a pool of maps (checkpoints, log,
+learning curve). Maps come from ``--map`` (CSV maps, site YAMLs, ``generated:N``) or
+``--site`` (a site's grid, deployment cells and fleet)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from .arguments import (
     add_world_arguments,
@@ -14,32 +17,106 @@ from .arguments import (
 )
 from .dispatch import CliError, register
 
+SITE_SUFFIXES = (".yaml", ".yml")
+
 
 def _train_arguments(parser: argparse.ArgumentParser) -> None:
-    """Generated from TrainConfig's fields (their flags and help texts), plus --resume and
-    the world options."""
+    """Generated from TrainConfig's fields (their flags and help texts), plus --site, --resume
+    and the world options."""
     from policies.dddql.train_config import TrainConfig
 
-    config_arguments(parser, TrainConfig, required=("map", "out"), skip=("world",))
+    config_arguments(parser, TrainConfig, required=("out",), skip=("world",))
+    parser.add_argument("--site", metavar="YAML", help="train on this site: its grid, launch "
+                        "cells and fleet (instead of --map; the same as --map YAML)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
     add_world_arguments(parser)
-
 
 
 def _run_train(args: argparse.Namespace) -> int:
     from policies.dddql.train import TrainConfig, Trainer
 
-    grid = load_map(args.map)
+    spec = _map_spec(args)
+    maps, site_world = training_maps(spec, args.seed)
     world = world_config(args)
-    overrides = world.model_dump(exclude_unset=False)
     paper = type(world)()
-    changed = {k: v for k, v in overrides.items() if getattr(paper, k) != v}
-    cfg = config_from_arguments(TrainConfig, args, world=changed)
+    changed = {k: v for k, v in world.model_dump().items() if getattr(paper, k) != v}
+    cfg = config_from_arguments(TrainConfig, args, world={**site_world, **changed}, map=spec)
     if args.resume and not (Path(args.out) / "train_state.pt").is_file():
         raise CliError(f"--resume: no train_state.pt in {args.out}")
-    Trainer(grid, cfg, log=lambda line: print(line, flush=True)).run(resume=args.resume)
+    try:
+        Trainer(maps, cfg, log=lambda line: print(line, flush=True)).run(resume=args.resume)
+    except ValueError as exc:  # e.g. --init with another network shape
+        raise CliError(str(exc)) from None
     return 0
 
 
-register("train", "train the DDDQL teams on a map (checkpoints, log, learning curve)",
+def _map_spec(args: argparse.Namespace) -> str:
+    if args.site and args.map:
+        raise CliError("give --map or --site, not both (--map accepts site YAMLs too)")
+    spec = args.site or args.map
+    if not spec:
+        raise CliError("give --map (CSV maps, site YAMLs, generated:N) or --site YAML")
+    return str(spec)
+
+
+def training_maps(spec: str, run_seed: int) -> tuple[list[Any], dict[str, Any]]:
+    """The grids a ``--map`` spec names, and the world settings of its fleet when the spec is
+    one site (its team sizes, speeds and camera radii), else none."""
+    from policies.dddql.curriculum import (
+        check_map_spec,
+        generated_count,
+        generated_training_maps,
+        map_files,
+    )
+
+    try:
+        check_map_spec(spec)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    grids, site_world = [], {}
+    files = map_files(spec)
+    for part in files:
+        if part.endswith(SITE_SUFFIXES):
+            site = _load_site(part)
+            grids.append(site.geo.grid(site.deploy_cells))
+            if len(files) == 1 and not generated_count(spec):
+                site_world = site_fleet_world(site)
+        else:
+            grids.append(load_map(part))
+    return grids + generated_training_maps(generated_count(spec), run_seed), site_world
+
+
+def _load_site(path: str) -> Any:
+    from planner.site import SiteConfigError, load_site
+
+    try:
+        return load_site(path)
+    except SiteConfigError as exc:
+        raise CliError(str(exc)) from None
+
+
+def site_fleet_world(site: Any) -> dict[str, Any]:
+    """WorldConfig settings for a site's fleet (each team's vehicles must share a speed and a
+    camera radius: the world has one per team) and its mission length."""
+    from sim.team import Team
+
+    world: dict[str, Any] = {"episode_length": site.mission_steps}
+    for team in Team:
+        vehicles = [v for v in site.vehicles if v.team == team.label]
+        world[f"n_{team.label}s"] = len(vehicles)
+        if not vehicles:
+            continue
+        speeds = {v.cells_per_step for v in vehicles}
+        radii = {v.radius_cells for v in vehicles}
+        if len(speeds) > 1 or len(radii) > 1:
+            raise CliError(f"site {site.name}: the {team.label}s differ in speed {sorted(speeds)} "
+                           f"or camera radius {sorted(radii)} cells; training needs one of each "
+                           "per team (export the grid with 'trashfleet site export' and give "
+                           "--set values instead)")
+        world[f"{team.label}_speed"] = speeds.pop()
+        world[f"{team.label}_radius"] = radii.pop()
+    return world
+
+
+register("train", "train the DDDQL teams on maps (checkpoints, log, learning curve)",
          _train_arguments, _run_train)

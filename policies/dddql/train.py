@@ -12,6 +12,12 @@ Every argmax is masked: the acting one by the shared conflict masking (cleaners 
 claimed nodes blocked), the target one by the moves stored with the next state. Training
 episodes use seeds below 10**16 (validation 5 * 10**16 + i, evaluation from 10**17: never
 seen here). Checkpoints are written regularly and training resumes from ``--resume``.
+
+A run trains on one map with one fleet, or on a pool of maps with sampled fleet sizes
+(:mod:`policies.dddql.curriculum`): then ``slots`` maps are stepped at once, each for one
+episode length before its slot draws a new map and fleet (episodes still running are cut
+there; the transitions already stored stay valid, none of them is terminal). Networks are
+shared by every agent of a team on every map, so any fleet size runs on them.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ import copy
 import csv
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,12 +34,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from sim import CleanupEnv, FleetState, Grid, WorldConfig
+from sim import CleanupEnv, Grid, WorldConfig
+from sim.config import Fleet
 from sim.moves import pick_best, pick_random
 from sim.team import Team
 
 from ..greedy import GreedyPolicy
+from ..registry import SHIPPED_PREFIX
 from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint, save_checkpoint
+from .curriculum import FleetSizes, launch_capacity, task_world, validation_maps
 from .features import Features, build_features, n_scalars
 from .inference import team_q_values, torch_q
 from .network import DuelingQNet, masked_argmax
@@ -56,6 +65,26 @@ class Progress:
     next_seed: int = 0
     best_eval_ptc: float = -1.0
     recent_ptc: list = field(default_factory=list)
+
+
+@dataclass
+class Slot:
+    """One map the run steps now: its env (one task: a grid and a fleet), its Greedy, and the
+    transitions in flight."""
+
+    env: CleanupEnv
+    greedy: GreedyPolicy
+    team_agents: dict[str, np.ndarray]
+    features: Features | None = None
+    last_state: dict[str, np.ndarray] = field(default_factory=dict)
+    # the last n_step steps (states, actions, rewards, done) not yet stored as transitions
+    pending: list[tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]] = field(
+        default_factory=list)
+    steps: int = 0  # since this slot's task began
+
+    @property
+    def fleet(self) -> Fleet:
+        return self.env.fleet
 
 
 class TeamLearner:
@@ -125,26 +154,28 @@ def double_dqn_target(
 
 
 class Trainer:
-    """Owns the env, both teams and the bookkeeping of one run."""
+    """Owns the envs, both teams and the bookkeeping of one run."""
 
-    def __init__(self, grid: Grid, cfg: TrainConfig, log: Callable[[str], None] = print):
+    def __init__(self, maps: Grid | Sequence[Grid], cfg: TrainConfig,
+                 log: Callable[[str], None] = print):
         torch.set_num_threads(cfg.threads)
-        self.grid, self.cfg, self.log = grid, cfg, log
+        self.pool = [maps] if isinstance(maps, Grid) else list(maps)
+        if not self.pool:
+            raise ValueError("Trainer needs at least one map")
+        self.grid, self.cfg, self.log = self.pool[0], cfg, log
         self.world = WorldConfig.preset("paper", **cfg.world)
+        self.fleet_sizes = FleetSizes.parse(cfg.fleet_sizes) if cfg.fleet_sizes else None
+        # one map and one fleet: a single slot that never changes task (the paper's setting)
+        self.varied = len(self.pool) > 1 or self.fleet_sizes is not None
+        self.validation = validation_maps(self.pool) if self.varied else [self.grid]
         torch.manual_seed(cfg.seed)  # the networks' initial weights: --seed reproduces a run
-        self.env = CleanupEnv(grid, self.world, n_envs=cfg.n_envs, with_rewards=True)
         self.teams = {name: TeamLearner(name, cfg) for name in TEAMS}
-        self.team_agents = {n: np.flatnonzero(self.env.fleet.team == Team.from_label(n)) for n in TEAMS}
-        self.greedy = GreedyPolicy(seed=cfg.seed + 17)
         self.rng = np.random.default_rng(cfg.seed)
+        self.task_rng = np.random.default_rng([cfg.seed, 7])  # which map and fleet a slot gets
         self.progress = Progress()
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
-        self._last_state: dict[str, np.ndarray] = {}
-        # the last n_step steps (states, actions, rewards, done) not yet stored as transitions
-        self._pending: list[tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]] = []
-        self._episode_start = time.monotonic()
-        self._features: Features  # every agent's features now: set by run() before the loop
+        self.slots: list[Slot] = []  # started by run(), after a resume has set the counters
 
     # -- seeds ---------------------------------------------------------------------------
     def _train_seeds(self, count: int) -> np.ndarray:
@@ -186,17 +217,49 @@ class Trainer:
         return min(len(t.replay) for t in self.teams.values()) < need
 
     # -- acting ----------------------------------------------------------------------------
-    def choose(self, state: FleetState, features: Features, epsilon: float) -> np.ndarray:
+    # -- tasks ---------------------------------------------------------------------------
+    def _slot_sizes(self) -> list[int]:
+        """Episodes per slot: ``n_envs`` split over ``slots`` (the first ones take the rest)."""
+        n_slots = max(1, min(self.cfg.slots, self.cfg.n_envs))
+        base, extra = divmod(self.cfg.n_envs, n_slots)
+        return [base + (i < extra) for i in range(n_slots)]
+
+    def _task(self) -> tuple[Grid, WorldConfig]:
+        """A map from the pool and a fleet for it (the world's fleet unless sizes are sampled)."""
+        if not self.varied:
+            return self.grid, self.world
+        grid = self.pool[int(self.task_rng.integers(len(self.pool)))]
+        if self.fleet_sizes is None:
+            return grid, self.world
+        scouts, cleaners = self.fleet_sizes.sample(self.task_rng, launch_capacity(grid))
+        return grid, task_world(self.world, scouts, cleaners)
+
+    def _start_slot(self, index: int, n_envs: int) -> Slot:
+        """A slot on a new task, its episodes reset and their first states stored."""
+        grid, world = self._task()
+        env = CleanupEnv(grid, world, n_envs=n_envs, with_rewards=True)
+        slot = Slot(env=env, greedy=GreedyPolicy(seed=self.cfg.seed + 17 + 1000 * index),
+                    team_agents={n: np.flatnonzero(env.fleet.team == Team.from_label(n))
+                                 for n in TEAMS})
+        env.reset(self._train_seeds(n_envs))
+        slot.greedy.reset(env.state)
+        slot.features = self._observe(env)
+        slot.last_state = self._store_states(slot, slot.features)
+        return slot
+
+    # -- acting ----------------------------------------------------------------------------
+    def choose(self, slot: Slot, features: Features, epsilon: float) -> np.ndarray:
         """Masked actions: greedy in Q, or exploratory per agent with probability epsilon."""
+        state = slot.env.state
         n_envs, n_agents = state.positions.shape
         if self.prefilling() and self.cfg.variant == "greedy-guided":
-            return self.greedy.act(state)
+            return slot.greedy.act(state)
         q = team_q_values({n: torch_q(t.net) for n, t in self.teams.items()}, features, state.fleet.team)
         explore = self.rng.random((n_envs, n_agents)) < epsilon
         guided = self.cfg.variant == "greedy-guided"
         use_greedy = explore & (self.rng.random((n_envs, n_agents)) < 0.5) if guided else None
         # use_greedy is None exactly when not guided
-        greedy_scores = (self.greedy.scores(state)
+        greedy_scores = (slot.greedy.scores(state)
                          if use_greedy is not None and use_greedy.any() else None)
 
         def chooser(agent: int, allowed: np.ndarray, _targets: np.ndarray) -> np.ndarray:
@@ -205,30 +268,30 @@ class Trainer:
             action = np.where(explore[:, agent], random, action)
             if greedy_scores is not None:
                 assert use_greedy is not None  # greedy_scores is set only when use_greedy is
-                by_greedy = pick_best(greedy_scores[:, agent], allowed, self.greedy.rng)
+                by_greedy = pick_best(greedy_scores[:, agent], allowed, slot.greedy.rng)
                 action = np.where(use_greedy[:, agent], by_greedy, action)
             return action
 
         return state.decide(chooser)
 
-    def _store_states(self, features: Features) -> dict[str, np.ndarray]:
+    def _store_states(self, slot: Slot, features: Features) -> dict[str, np.ndarray]:
         ids: dict[str, np.ndarray] = {}
         for name, team in self.teams.items():
-            rows = features_rows(features, self.team_agents[name])
-            ids[name] = team.replay.add_states(*rows).reshape(self.cfg.n_envs, -1)
+            rows = features_rows(features, slot.team_agents[name])
+            ids[name] = team.replay.add_states(*rows).reshape(slot.env.n_envs, -1)
         return ids
 
-    def _store_transitions(self, actions, rewards, done, next_ids) -> None:
+    def _store_transitions(self, slot: Slot, actions, rewards, done, next_ids) -> None:
         """Queue this step; once n steps are queued, store the oldest one's n-step transitions
         (their next state is this step's: the first step's state n steps on)."""
-        self._pending.append((self._last_state, actions.copy(), rewards.copy(), done.copy()))
-        if len(self._pending) < self.cfg.n_step:
+        slot.pending.append((slot.last_state, actions.copy(), rewards.copy(), done.copy()))
+        if len(slot.pending) < self.cfg.n_step:
             return
-        _, _, step_rewards, step_done = zip(*self._pending, strict=True)
+        _, _, step_rewards, step_done = zip(*slot.pending, strict=True)
         returns, ended = n_step_returns(np.stack(step_rewards), np.stack(step_done), self.cfg.gamma)
-        states, actions, _, _ = self._pending.pop(0)
+        states, actions, _, _ = slot.pending.pop(0)
         for name, team in self.teams.items():
-            agents = self.team_agents[name]
+            agents = slot.team_agents[name]
             a = actions[:, agents]
             moved = a >= 0  # an agent with no allowed move stayed: not a choice to learn from
             team.replay.add(
@@ -236,15 +299,23 @@ class Trainer:
                 np.repeat(ended[:, None], len(agents), 1)[moved], next_ids[name][moved],
             )
 
-    def _observe(self) -> Features:
+    def _observe(self, env: CleanupEnv) -> Features:
         """Every agent's features now, with the moves allowed (for the target argmax)."""
-        return build_features(self.env.state, self.world.episode_length, scalar_set=self.cfg.scalar_set)
+        return build_features(env.state, self.world.episode_length, scalar_set=self.cfg.scalar_set)
 
     def env_step(self) -> None:
-        """One batched step: act, step, auto-reset finished episodes, store transitions."""
-        env, p = self.env, self.progress
-        features = self._features
-        actions = self.choose(env.state, features, 1.0 if self.prefilling() else self.epsilon())
+        """One batched step of every slot; a slot whose task has run one episode length
+        draws a new one (pooled runs only)."""
+        for index, slot in enumerate(self.slots):
+            self._step_slot(slot)
+            if self.varied and slot.steps >= self.world.episode_length:
+                self.slots[index] = self._start_slot(index, slot.env.n_envs)
+
+    def _step_slot(self, slot: Slot) -> None:
+        """Act, step, auto-reset finished episodes, store transitions."""
+        env, p = slot.env, self.progress
+        assert slot.features is not None  # set when the slot started
+        actions = self.choose(slot, slot.features, 1.0 if self.prefilling() else self.epsilon())
         result = env.step(actions)
         done = result.done.copy()
         finished = np.flatnonzero(done)
@@ -252,11 +323,12 @@ class Trainer:
             p.recent_ptc = (p.recent_ptc + env.ptc[finished].tolist())[-200:]
             p.episodes += len(finished)
             env.reset(self._train_seeds(len(finished)), finished)
-            self.greedy.reset(env.state, finished)
-        self._features = self._observe()
-        next_ids = self._store_states(self._features)
-        self._store_transitions(actions, result.rewards, done, next_ids)
-        self._last_state = next_ids
+            slot.greedy.reset(env.state, finished)
+        slot.features = self._observe(env)
+        next_ids = self._store_states(slot, slot.features)
+        self._store_transitions(slot, actions, result.rewards, done, next_ids)
+        slot.last_state = next_ids
+        slot.steps += 1
         p.env_steps += env.n_envs
 
     def learn(self) -> None:
@@ -281,18 +353,24 @@ class Trainer:
         cfg = self.cfg
         nets = networks or {n: copy.deepcopy(t.net).eval() for n, t in self.teams.items()}
         policy = DDDQLPolicy(seed=0, checkpoint=FleetCheckpoint(nets, self.world, {}))
-        env = CleanupEnv(self.grid, self.world, n_envs=cfg.eval_episodes, with_rewards=False)
-        env.reset(VALIDATION_SEED0 + np.arange(cfg.eval_episodes))
-        for _ in range(self.world.episode_length):
-            env.step(policy.act(env.state))
-        return float(env.ptc.mean())
+        per_map = max(1, cfg.eval_episodes // len(self.validation))
+        scores = []
+        for grid in self.validation:  # every map weighs the same
+            env = CleanupEnv(grid, self.world, n_envs=per_map, with_rewards=False)
+            env.reset(VALIDATION_SEED0 + np.arange(per_map))
+            for _ in range(self.world.episode_length):
+                env.step(policy.act(env.state))
+            scores.append(float(env.ptc.mean()))
+        return float(np.mean(scores))
 
     def metadata(self, eval_ptc: float | None = None) -> dict:
         p = self.progress
         return {
-            "map": self.cfg.map, "grid": self.grid.name, "variant": self.cfg.variant,
-            "fleet": {"scouts": int(self.env.fleet.is_scout.sum()),
-                      "cleaners": int(self.env.fleet.is_cleaner.sum())},
+            "map": self.cfg.map, "grid": self.grid.name if not self.varied else
+            f"pool of {len(self.pool)} maps", "variant": self.cfg.variant,
+            "fleet": ({"sizes": self.cfg.fleet_sizes} if self.fleet_sizes is not None else
+                      {"scouts": self.world.n_scouts, "cleaners": self.world.n_cleaners}),
+            "validation_maps": [g.name for g in self.validation],
             "train_config": asdict(self.cfg), "training_wall_seconds": round(p.elapsed, 1),
             "env_steps": p.env_steps, "episodes": p.episodes, "updates": p.updates,
             "validation_ptc": eval_ptc,
@@ -303,7 +381,7 @@ class Trainer:
         """Full training state (networks, optimisers, replays, counters) for --resume."""
         state = {
             "config": asdict(self.cfg), "progress": asdict(self.progress),
-            "rng": self.rng.bit_generator.state,
+            "rng": self.rng.bit_generator.state, "task_rng": self.task_rng.bit_generator.state,
             "teams": {n: {"net": t.net.state_dict(), "target": t.target.state_dict(),
                           "optimizer": t.optimizer.state_dict()} for n, t in self.teams.items()},
         }
@@ -328,6 +406,8 @@ class Trainer:
                              f"'{self.cfg.scalar_set}': resume it with --scalar-set {saved_set}")
         self.progress = Progress(**state["progress"])
         self.rng.bit_generator.state = state["rng"]
+        if "task_rng" in state:  # runs saved before pooled training have none
+            self.task_rng.bit_generator.state = state["task_rng"]
         for name, team in self.teams.items():
             saved = state["teams"][name]
             team.net.load_state_dict(saved["net"])
@@ -346,6 +426,21 @@ class Trainer:
             self._revalidate_best()
         return True
 
+    def _start_from(self, reference: str) -> None:
+        """Both teams' online and target networks from a fleet checkpoint (a fine-tune)."""
+        checkpoint = load_checkpoint(reference.removeprefix(SHIPPED_PREFIX))
+        for name, team in self.teams.items():
+            if name not in checkpoint.networks:
+                raise ValueError(f"--init {reference}: the checkpoint has no {name} network")
+            net = checkpoint.networks[name]
+            if dict(net.config) != dict(team.net.config):
+                raise ValueError(f"--init {reference}: its network is {dict(net.config)}, this "
+                                 f"run's is {dict(team.net.config)}: give the same --channels, "
+                                 "--hidden and --scalar-set")
+            team.net.load_state_dict(net.state_dict())
+            team.sync_target()
+        self.log(f"networks initialised from {reference}")
+
     def _revalidate_best(self) -> None:
         """The validation protocol changed: score the kept best.pt again under the new one, so
         that later checkpoints are compared with it like for like."""
@@ -362,11 +457,10 @@ class Trainer:
         cfg, p = self.cfg, self.progress
         if not (resume and self.resume()):
             self.save_config()
+            if cfg.init:
+                self._start_from(cfg.init)
         p = self.progress
-        self.env.reset(self._train_seeds(cfg.n_envs))
-        self.greedy.reset(self.env.state)
-        self._features = self._observe()
-        self._last_state = self._store_states(self._features)
+        self.slots = [self._start_slot(i, n) for i, n in enumerate(self._slot_sizes())]
         upgrade_log_header(self.out / "log.csv")
         with open(self.out / "log.csv", "a", newline="") as log_file:
             final = self._loop(log_file)

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from .curriculum import FleetSizes
 from .features import SCALAR_SETS, n_scalars
 
 TRAIN_SEED_LIMIT = 10**16
@@ -27,7 +28,13 @@ def knob(default: Any, help: str, *, flag: str | None = None, kind: str | None =
 class TrainConfig:
     """Every knob of a training run (saved with its checkpoints)."""
 
-    map: str = knob("", "0/1 CSV map (1 = water), YAML sidecar")
+    map: str = knob("", "training maps, comma-separated: 0/1 CSV maps (1 = water, YAML sidecar), "
+                    "site YAMLs and generated:N (N generated harbours from the training seeds)")
+    fleet_sizes: str = knob("", "fleets to sample per map, SCOUTSxCLEANERS ranges such as 1-6x1-6 "
+                            "(default: the world's fleet, 2x2)")
+    slots: int = knob(1, "maps stepped at once; --envs episodes are shared among them")
+    init: str = knob("", "start from this fleet checkpoint's networks (a path or dddql:NAME; "
+                     "same --channels, --hidden, --scalar-set)")
     variant: str = knob("greedy-guided", "exploration: plain (epsilon-greedy, random moves) or "
                         "greedy-guided (half Greedy, half random; replay prefilled by Greedy)",
                         choices=VARIANTS)
@@ -83,5 +90,9 @@ class TrainConfig:
         if self.n_step < 1:
             raise ValueError(f"n_step must be at least 1, got {self.n_step}")
         n_scalars(self.scalar_set)  # raises on an unknown set
+        if self.fleet_sizes:
+            FleetSizes.parse(self.fleet_sizes)  # raises naming what is expected
+        if self.slots < 1:
+            raise ValueError(f"slots must be at least 1, got {self.slots}")
         if self.eval_episodes < 1:
             raise ValueError(f"eval_episodes must be at least 1, got {self.eval_episodes}")
