@@ -21,6 +21,7 @@ from sim.config import SCOUT
 from sim.metrics import mean_ci
 
 from .evaluation import EvalResult
+from .suite import SuiteRow
 
 _PANELS = (
     ("ptc", "PTC (% of trash collected)", "Percentage of trash cleaned"),
@@ -146,3 +147,23 @@ def write_plots(grid: Grid, results: Sequence[EvalResult], out_dir: str | Path) 
         name = safe_name(result.policy)
         paths.append(plot_paths(grid, result, out_dir / f"{stem}_{name}_paths.png"))
     return paths
+
+
+def plot_suite(rows: Sequence[SuiteRow], path: str | Path) -> Path:
+    """The suite's paired differences (policy minus baseline, final PTC) per map, with 95% CI
+    bars, grouped as the table is."""
+    cells = [r.cells() for r in rows]
+    fig = Figure(figsize=(8, 0.35 * len(cells) + 1.6))
+    ax = fig.add_subplot()
+    y = np.arange(len(cells))[::-1]
+    colours = {"heldout": "#2e86c1", "paper": "#ca6f1e", "sites": "#239b56"}
+    ax.barh(y, [c["difference"] for c in cells], xerr=[c["difference_ci"] for c in cells],
+            color=[colours.get(str(c["group"]), "grey") for c in cells], capsize=3)
+    ax.set_yticks(y, [f"{c['group']}: {c['map']} ({c['rows']}x{c['cols']})" for c in cells],
+                  fontsize=8)
+    ax.axvline(0.0, color="black", lw=0.8)
+    ax.set_xlabel(f"final PTC, {rows[0].policy.policy} minus {rows[0].baseline.policy} "
+                  "(points, paired episodes, 95% CI)")
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -203,3 +203,48 @@ def test_greedy_matches_the_paper_with_the_authors_reset_rule(map_name: str, pap
         spec = evaluate(grid, "greedy", episodes=100, seed=3, config=WorldConfig.preset("paper"))
         np.testing.assert_array_equal(spec.totals, authors.totals)
         assert row["ptc"] > spec.row()["ptc"] + 2.0
+
+
+def test_the_suite_pairs_each_map_s_episodes_with_the_baseline_s() -> None:
+    from policies.suite import SuiteMap, format_suite, group_summary, run_suite
+    from sim.harbour import HarbourSpec, generate_harbour
+
+    small = generate_harbour(5, HarbourSpec(height=30, width=30), name="small")
+    maps = [SuiteMap("heldout", harbour()), SuiteMap("heldout", small),
+            SuiteMap("paper", harbour())]
+    config = WorldConfig(episode_length=25)
+    rows = run_suite(maps, "random_walker", episodes=6, config=config)
+    for row in rows:
+        np.testing.assert_array_equal(row.policy.seeds, row.baseline.seeds)  # same episodes
+        np.testing.assert_array_equal(row.policy.totals, row.baseline.totals)
+        assert row.baseline.policy == "greedy"
+        np.testing.assert_allclose(row.differences,
+                                   row.policy.final("ptc") - row.baseline.final("ptc"))
+    held = group_summary(rows, "heldout")
+    assert held is not None and held["maps"] == 2
+    per_map = [float(r.differences.mean()) for r in rows[:2]]
+    assert held["difference"] == pytest.approx(np.mean(per_map))
+    assert held["worst_map_difference"] == pytest.approx(min(per_map))
+    assert group_summary(rows, "sites") is None
+    text = format_suite(rows)
+    assert "small" in text and "heldout: 2 maps" in text and "paper: 1 maps" in text
+
+
+def test_the_suite_command_names_its_maps_and_refuses_what_it_cannot_compare(capsys) -> None:
+    from pathlib import Path
+
+    from planner import cli
+    from planner.cli.evaluate import suite_maps
+    from sim.harbour import HELDOUT_SEEDS
+
+    maps = suite_maps(Path("/nonexistent"))
+    assert [m.grid.name for m in maps if m.group == "heldout"] == [
+        f"harbour-{s}" for s in HELDOUT_SEEDS]
+    assert not [m for m in maps if m.group == "paper"]  # their folder is absent: skipped
+    assert {m.grid.name for m in maps if m.group == "sites"} == {"antibes-port-vauban",
+                                                                "plymouth-sound"}
+    for argv, says in ((["--policy", "all"], "one policy"),
+                       (["--map", "m.csv"], "not both"),
+                       (["--checkpoint", "a", "--checkpoint", "b"], "one --checkpoint")):
+        assert cli.main(["eval", "--suite", "heldout", *argv, "--no-progress"]) == 2
+        assert says in capsys.readouterr().err

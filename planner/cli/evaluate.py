@@ -14,7 +14,13 @@ from .dispatch import CliError, register
 
 
 def _eval_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--map", required=True, help="0/1 CSV map (1 = water), YAML sidecar")
+    parser.add_argument("--map", help="0/1 CSV map (1 = water), YAML sidecar")
+    parser.add_argument(
+        "--suite", choices=("heldout",), help="instead of --map: the held-out generated "
+        "harbours, the paper's maps (from --paper-maps, when there) and the shipped sites, "
+        "the policy against Greedy on the same episodes (paired differences)")
+    parser.add_argument("--paper-maps", default="../shared/anchor_maps", metavar="DIR",
+                        help="where the suite finds the paper's maps (skipped when absent)")
     parser.add_argument(
         "--policy", default="all", help="a registered policy name, or 'all' (default)"
     )
@@ -84,6 +90,10 @@ def _check_eval_inputs(args: argparse.Namespace, grid: Any, config: Any) -> None
 def _run_eval(args: argparse.Namespace) -> int:
     from policies.evaluation import evaluate, paper_rows
 
+    if args.suite:
+        return _run_suite(args)
+    if not args.map:
+        raise CliError("give --map CSV (or --suite heldout)")
     grid = load_map(args.map)
     config = world_config(args)
     names = _eval_policies(args.policy, args.checkpoint, grid.name)
@@ -220,6 +230,73 @@ def _json_default(value: object) -> object:
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"cannot write {type(value).__name__} as JSON")
+
+
+# -- the suite ------------------------------------------------------------------------------
+def _run_suite(args: argparse.Namespace) -> int:
+    import json
+
+    from policies.suite import format_suite, group_summary, run_suite
+
+    if args.map:
+        raise CliError("give --map or --suite, not both")
+    policy = _suite_policy(args)
+    maps = suite_maps(Path(args.paper_maps))
+    with _progress(not args.no_progress) as bar:
+        rows = run_suite(maps, policy, episodes=args.episodes, seed=args.seed,
+                         config=world_config(args), progress=bar)
+    print(format_suite(rows))
+    out = Path(args.out or f"results/suite_{args.suite}_{_policy_label(args)}.json")
+    payload = {"format": "trashfleet-suite/1", "suite": args.suite, "episodes": args.episodes,
+               "seed": args.seed, "rows": [r.cells() for r in rows],
+               "groups": {g: group_summary(rows, g) for g in ("heldout", "paper", "sites")}}
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(payload, indent=1))
+    except OSError as exc:
+        raise CliError(f"cannot write results to {out}: {exc.strerror}") from None
+    print(f"results: {out}")
+    if args.plot:
+        from policies.plots import plot_suite
+
+        print(f"figure: {plot_suite(rows, Path(args.plot) / f'suite_{args.suite}.png')}")
+    return 0
+
+
+def _suite_policy(args: argparse.Namespace) -> Any:
+    """The one policy the suite compares with Greedy: a registered name or a checkpoint."""
+    if args.policy == "dddql" or args.checkpoint:
+        if len(args.checkpoint) != 1:
+            raise CliError("the suite compares one policy: give one --checkpoint PATH|NAME")
+        return _checkpoint_factories(args.checkpoint, "")[0]
+    from policies.registry import policy_names
+
+    if args.policy not in policy_names():
+        raise CliError(f"the suite compares one policy with Greedy: give --policy one of "
+                       f"{policy_names()} or --checkpoint PATH|NAME, not {args.policy!r}")
+    return args.policy
+
+
+def _policy_label(args: argparse.Namespace) -> str:
+    return Path(args.checkpoint[0]).stem if args.checkpoint else str(args.policy)
+
+
+def suite_maps(paper_dir: Path) -> list[Any]:
+    """The held-out generated harbours, the paper's maps where ``paper_dir`` has them, and the
+    shipped sites' grids."""
+    from planner.site import load_site, shipped_sites
+    from policies.suite import SuiteMap
+    from sim.grid import load_grid
+    from sim.harbour import heldout_harbours
+
+    maps = [SuiteMap("heldout", g) for g in heldout_harbours()]
+    for name in ("acoruna_port.csv", "comb_port.csv"):
+        if (paper_dir / name).is_file():
+            maps.append(SuiteMap("paper", load_grid(paper_dir / name)))
+    for path in shipped_sites():
+        site = load_site(path)
+        maps.append(SuiteMap("sites", site.geo.grid(site.deploy_cells)))
+    return maps
 
 
 register("eval", "evaluate policies on a map with the paper's protocol", _eval_arguments, _run_eval)
