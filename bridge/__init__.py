@@ -11,8 +11,9 @@ submodule that needs no MAVLink (:mod:`bridge.reject_log`, used by the Zenoh bus
 light; ``from bridge import Bridge`` works as before.
 """
 
-from importlib import import_module
 from typing import TYPE_CHECKING
+
+import lazy_loader as lazy
 
 if TYPE_CHECKING:
     from .bridge import LOST_AFTER_S, Bridge, VehicleEvent
@@ -43,26 +44,22 @@ if TYPE_CHECKING:
     from .transport import Address, parse_address
     from .vehicle import Area, StatusText, StreamRates, Vehicle
 
-_MODULE_OF = {
-    name: module
-    for module, names in {
-        "bridge": ("LOST_AFTER_S", "Bridge", "VehicleEvent"),
-        "errors": ("ArmingRefused", "BackgroundTaskFailed", "BridgeError", "BridgeTimeout",
-                   "CommandRefused", "CommandTimeout", "MissionTransferError", "ModeError",
-                   "ParamMissing", "ParamNotSet", "TargetNotAccepted", "TargetOutsideArea",
-                   "TransportError", "VehicleLost", "VehicleNotFound", "WrongMode"),
-        "link": ("Link",),
-        "mission_protocol": ("Fence", "MissionItem"),
-        "params": ("ParamValue",),
-        "signing": ("SigningPolicy", "generate_signing_key", "load_signing_key",
-                    "passphrase_key"),
-        "geo": ("distance_m",),
-        "telemetry": ("Telemetry",),
-        "transport": ("Address", "parse_address"),
-        "vehicle": ("Area", "StatusText", "StreamRates", "Vehicle"),
-    }.items()
-    for name in names
-}
+__getattr__, __dir__, _ = lazy.attach(__name__, submod_attrs={
+    "bridge": ["LOST_AFTER_S", "Bridge", "VehicleEvent"],
+    "errors": ["ArmingRefused", "BackgroundTaskFailed", "BridgeError", "BridgeTimeout",
+               "CommandRefused", "CommandTimeout", "MissionTransferError", "ModeError",
+               "ParamMissing", "ParamNotSet", "TargetNotAccepted", "TargetOutsideArea",
+               "TransportError", "VehicleLost", "VehicleNotFound", "WrongMode"],
+    "link": ["Link"],
+    "mission_protocol": ["Fence", "MissionItem"],
+    "params": ["ParamValue"],
+    "signing": ["SigningPolicy", "generate_signing_key", "load_signing_key",
+                "passphrase_key"],
+    "geo": ["distance_m"],
+    "telemetry": ["Telemetry"],
+    "transport": ["Address", "parse_address"],
+    "vehicle": ["Area", "StatusText", "StreamRates", "Vehicle"],
+})
 
 __all__ = [
     "LOST_AFTER_S", "Address", "Area", "ArmingRefused", "BackgroundTaskFailed", "Bridge",
@@ -74,16 +71,3 @@ __all__ = [
     "generate_signing_key", "load_signing_key", "parse_address", "passphrase_key",
 ]
 
-
-def __getattr__(name: str) -> object:
-    """Import a public name's module on first use (PEP 562)."""
-    module = _MODULE_OF.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *__all__})

@@ -10,8 +10,9 @@ The names below load their module (and with it numpy and scipy) on first use, so
 ``from sim import CleanupEnv`` works as before.
 """
 
-from importlib import import_module
 from typing import TYPE_CHECKING
+
+import lazy_loader as lazy
 
 from .team import CLEANER, SCOUT, Team
 
@@ -22,17 +23,13 @@ if TYPE_CHECKING:
     from .grid import ACTION_DELTAS, N_ACTIONS, STAY, Grid, MapError, load_grid
     from .state import FleetState
 
-_MODULE_OF = {
-    name: module
-    for module, names in {
-        "belief": ("SharedBelief",),
-        "config": ("Fleet", "WorldConfig"),
-        "env": ("CleanupEnv", "StepResult", "episode_rng"),
-        "grid": ("ACTION_DELTAS", "N_ACTIONS", "STAY", "Grid", "MapError", "load_grid"),
-        "state": ("FleetState",),
-    }.items()
-    for name in names
-}
+__getattr__, __dir__, _ = lazy.attach(__name__, submod_attrs={
+    "belief": ["SharedBelief"],
+    "config": ["Fleet", "WorldConfig"],
+    "env": ["CleanupEnv", "StepResult", "episode_rng"],
+    "grid": ["ACTION_DELTAS", "N_ACTIONS", "STAY", "Grid", "MapError", "load_grid"],
+    "state": ["FleetState"],
+})
 
 __all__ = [
     "ACTION_DELTAS",
@@ -53,16 +50,3 @@ __all__ = [
     "load_grid",
 ]
 
-
-def __getattr__(name: str) -> object:
-    """Import a public name's module on first use (PEP 562)."""
-    module = _MODULE_OF.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *__all__})
