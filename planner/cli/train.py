@@ -33,7 +33,8 @@ def _train_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_train(args: argparse.Namespace) -> int:
-    from policies.dddql.train import TrainConfig, Trainer
+    from policies.dddql.apex import trainer_for
+    from policies.dddql.train_config import TrainConfig
 
     spec = _map_spec(args)
     maps, site_world = training_maps(spec, args.seed)
@@ -44,9 +45,14 @@ def _run_train(args: argparse.Namespace) -> int:
     if args.resume and not (Path(args.out) / "train_state.pt").is_file():
         raise CliError(f"--resume: no train_state.pt in {args.out}")
     try:
-        Trainer(maps, cfg, log=lambda line: print(line, flush=True)).run(resume=args.resume)
+        trainer = trainer_for(maps, cfg, log=lambda line: print(line, flush=True))
+        trainer.run(resume=args.resume)
     except ValueError as exc:  # e.g. --init with another network shape
         raise CliError(str(exc)) from None
+    except ModuleNotFoundError as exc:
+        if exc.name != "ray":
+            raise
+        raise CliError("--ray needs Ray: pip install -e '.[distributed]'") from None
     return 0
 
 

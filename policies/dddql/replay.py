@@ -106,12 +106,16 @@ class PrioritizedReplay:
         return index
 
     def add(self, state: np.ndarray, action: np.ndarray, reward: np.ndarray,
-            done: np.ndarray, next_state: np.ndarray) -> None:
-        """Add transitions (indices into the state ring) at the current max priority."""
+            done: np.ndarray, next_state: np.ndarray, td_error: np.ndarray | None = None) -> None:
+        """Add transitions (indices into the state ring) at the current max priority, or at
+        the priority of ``td_error`` where the sender measured one (an Ape-X actor)."""
         index = (self.next + np.arange(len(state))) % self.capacity
         self.state_index[index], self.next_index[index] = state, next_state
         self.action[index], self.reward[index], self.done[index] = action, reward, done
-        self.tree.update(index, np.full(len(index), self.max_priority**self.alpha))
+        if td_error is None:
+            self.tree.update(index, np.full(len(index), self.max_priority**self.alpha))
+        elif len(index):
+            self.update_priorities(index, td_error)
         self.next = int((self.next + len(index)) % self.capacity)
         self.size = min(self.size + len(index), self.capacity)
 
@@ -156,6 +160,54 @@ class PrioritizedReplay:
         self.max_priority = float(state["max_priority"])
         self.size, self.next = int(state["size"]), int(state["next"])
         self.state_next = int(state["state_next"])
+
+
+class TransitionChunk:
+    """What an Ape-X actor records in place of a replay (the same ``add_states``/``add`` calls):
+    states under ids of its own, transitions pointing at them; :meth:`drain` hands over the
+    transitions so far with just the states they point at."""
+
+    def __init__(self) -> None:
+        self._first_id = 0  # the id of the first state kept
+        self._next_id = 0
+        self._views: list[np.ndarray] = []
+        self._scalars: list[np.ndarray] = []
+        self._valid: list[np.ndarray] = []
+        self._transitions: list[tuple[np.ndarray, ...]] = []
+
+    def add_states(self, views: np.ndarray, scalars: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Keep (B, ...) states; returns their ids."""
+        ids = self._next_id + np.arange(len(views))
+        self._next_id += len(views)
+        self._views.append(views.copy())
+        self._scalars.append(scalars.copy())
+        self._valid.append(valid.copy())
+        return ids
+
+    def add(self, state: np.ndarray, action: np.ndarray, reward: np.ndarray,
+            done: np.ndarray, next_state: np.ndarray) -> None:
+        """Record transitions between kept states (by id)."""
+        self._transitions.append((state, action, reward, done, next_state))
+
+    def drain(self, keep_from: int) -> dict[str, np.ndarray]:
+        """The transitions recorded since the last drain, their ``state``/``next_state``
+        re-numbered into the ``views``/``scalars``/``valid`` rows sent with them; states older
+        than ``keep_from`` (which no later transition can point at) are dropped."""
+        views, scalars, valid = (np.concatenate(b) for b in (self._views, self._scalars, self._valid))
+        state, action, reward, done, next_state = (
+            np.concatenate(parts) for parts in zip(*self._transitions, strict=True)
+        ) if self._transitions else (np.zeros(0, np.int64), np.zeros(0, np.int64),
+                                     np.zeros(0, np.float32), np.zeros(0, bool),
+                                     np.zeros(0, np.int64))
+        sent = np.unique(np.concatenate([state, next_state]))
+        rows = sent - self._first_id
+        chunk = {"views": views[rows], "scalars": scalars[rows], "valid": valid[rows],
+                 "state": np.searchsorted(sent, state), "next_state": np.searchsorted(sent, next_state),
+                 "action": action, "reward": reward, "done": done}
+        kept = slice(keep_from - self._first_id, None)
+        self._views, self._scalars, self._valid = [views[kept]], [scalars[kept]], [valid[kept]]
+        self._first_id, self._transitions = keep_from, []
+        return chunk
 
 
 def features_rows(features: Features, agents: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -248,11 +248,13 @@ class Trainer:
         return slot
 
     # -- acting ----------------------------------------------------------------------------
-    def choose(self, slot: Slot, features: Features, epsilon: float) -> np.ndarray:
-        """Masked actions: greedy in Q, or exploratory per agent with probability epsilon."""
+    def choose(self, slot: Slot, features: Features, epsilon: float,
+               prefill: bool = False) -> np.ndarray:
+        """Masked actions: greedy in Q, or exploratory per agent with probability epsilon
+        (while a greedy-guided replay is prefilled: Greedy's)."""
         state = slot.env.state
         n_envs, n_agents = state.positions.shape
-        if self.prefilling() and self.cfg.variant == "greedy-guided":
+        if prefill and self.cfg.variant == "greedy-guided":
             return slot.greedy.act(state)
         q = team_q_values({n: torch_q(t.net) for n, t in self.teams.items()}, features, state.fleet.team)
         explore = self.rng.random((n_envs, n_agents)) < epsilon
@@ -304,18 +306,23 @@ class Trainer:
         return build_features(env.state, self.world.episode_length, scalar_set=self.cfg.scalar_set)
 
     def env_step(self) -> None:
+        """One batched step of every slot at the run's exploration schedule."""
+        prefill = self.prefilling()
+        self.step_slots(1.0 if prefill else self.epsilon(), prefill)
+
+    def step_slots(self, epsilon: float, prefill: bool) -> None:
         """One batched step of every slot; a slot whose task has run one episode length
         draws a new one (pooled runs only)."""
         for index, slot in enumerate(self.slots):
-            self._step_slot(slot)
+            self._step_slot(slot, epsilon, prefill)
             if self.varied and slot.steps >= self.world.episode_length:
                 self.slots[index] = self._start_slot(index, slot.env.n_envs)
 
-    def _step_slot(self, slot: Slot) -> None:
+    def _step_slot(self, slot: Slot, epsilon: float, prefill: bool) -> None:
         """Act, step, auto-reset finished episodes, store transitions."""
         env, p = slot.env, self.progress
         assert slot.features is not None  # set when the slot started
-        actions = self.choose(slot, slot.features, 1.0 if self.prefilling() else self.epsilon())
+        actions = self.choose(slot, slot.features, epsilon, prefill)
         result = env.step(actions)
         done = result.done.copy()
         finished = np.flatnonzero(done)
@@ -460,7 +467,7 @@ class Trainer:
             if cfg.init:
                 self._start_from(cfg.init)
         p = self.progress
-        self.slots = [self._start_slot(i, n) for i, n in enumerate(self._slot_sizes())]
+        self.start_acting()
         upgrade_log_header(self.out / "log.csv")
         with open(self.out / "log.csv", "a", newline="") as log_file:
             final = self._loop(log_file)
@@ -469,6 +476,15 @@ class Trainer:
                  f"final validation PTC {final:.2f}, best {p.best_eval_ptc:.2f}")
         return {"final_validation_ptc": final, "best_validation_ptc": p.best_eval_ptc,
                 **asdict(p)}
+
+    def start_acting(self) -> None:
+        """Start this process's slots (a distributed learner leaves acting to its actors)."""
+        self.slots = [self._start_slot(i, n) for i, n in enumerate(self._slot_sizes())]
+
+    def advance(self) -> None:
+        """One round of the loop: a batched step of every slot, then the updates it earns."""
+        self.env_step()
+        self.learn()
 
     def _loop(self, log_file) -> float:
         """Train until the budget is spent; returns the final validation PTC."""
@@ -480,8 +496,7 @@ class Trainer:
         last_eval = last_ckpt = last_print = time.monotonic()
         rate_mark = (time.monotonic(), p.env_steps, p.updates)
         while self.fraction_done() < 1.0:
-            self.env_step()
-            self.learn()
+            self.advance()
             p.elapsed = time.monotonic() - start
             now = time.monotonic()
             validation = None

@@ -72,6 +72,12 @@ class TrainConfig:
     save_replay: bool = knob(True, "do not write the replay with checkpoints (resume refills "
                              "it)", flag="--no-replay-save", kind="negate")
     threads: int = knob(1, "torch CPU threads")
+    ray: str = knob("", "train on Ray in the Ape-X layout: 'auto' starts a local instance on "
+                    "127.0.0.1, an address (host:6379 or ray://host:10001) joins a cluster; "
+                    "needs the distributed extra")
+    ray_actors: int = knob(2, "Ray: acting processes, one CPU each, --envs episodes each")
+    rollout_steps: int = knob(10, "Ray: batched env steps an actor sends per chunk")
+    weights_every: int = knob(100, "Ray: learner updates between weight broadcasts")
     channels: int = knob(32, "network: convolution channels")
     hidden: int = knob(256, "network: hidden units")
     scalar_set: str = knob("base", "network scalars: base (4), move-hints (+ d(p) now and per "
@@ -92,6 +98,8 @@ class TrainConfig:
         n_scalars(self.scalar_set)  # raises on an unknown set
         if self.fleet_sizes:
             FleetSizes.parse(self.fleet_sizes)  # raises naming what is expected
+        if self.ray and (self.ray_actors < 1 or self.rollout_steps < 1 or self.weights_every < 1):
+            raise ValueError("ray_actors, rollout_steps and weights_every must be at least 1")
         if self.slots < 1:
             raise ValueError(f"slots must be at least 1, got {self.slots}")
         if self.eval_episodes < 1:
