@@ -29,6 +29,7 @@ import torch
 from sim import Grid
 from sim.team import TeamName
 
+from .inference import one_blas_thread
 from .replay import TransitionChunk
 from .train import Trainer, double_dqn_target
 from .train_config import TrainConfig
@@ -67,8 +68,9 @@ class RolloutWorker:
         p = self.trainer.progress
         before_steps, before_episodes = p.env_steps, p.episodes
         p.recent_ptc = []
-        for _ in range(steps):
-            self.trainer.step_slots(epsilon, prefill)
+        with one_blas_thread():  # see Trainer.run
+            for _ in range(steps):
+                self.trainer.step_slots(epsilon, prefill)
         keep = self._oldest_referenced()
         chunks = {}
         for name, team in self.trainer.teams.items():

@@ -44,7 +44,7 @@ from ..registry import SHIPPED_PREFIX
 from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint, save_checkpoint
 from .curriculum import FleetSizes, launch_capacity, task_world, validation_maps
 from .features import Features, build_features, n_scalars
-from .inference import team_q_values, torch_q
+from .inference import one_blas_thread, team_q_values, torch_q
 from .network import DuelingQNet, masked_argmax
 from .policy import DDDQLPolicy
 from .replay import PrioritizedReplay, features_rows
@@ -467,9 +467,11 @@ class Trainer:
             if cfg.init:
                 self._start_from(cfg.init)
         p = self.progress
-        self.start_acting()
         upgrade_log_header(self.out / "log.csv")
-        with open(self.out / "log.csv", "a", newline="") as log_file:
+        # numpy's BLAS on one thread: with both cores busy, OpenBLAS's threads made one
+        # 150 x 150 feature build 1040 ms against 19 ms on one thread (measured)
+        with one_blas_thread(), open(self.out / "log.csv", "a", newline="") as log_file:
+            self.start_acting()
             final = self._loop(log_file)
         plot_learning_curve(self.out / "log.csv", self.out / "learning_curve.png")
         self.log(f"done: {p.env_steps} env steps, {p.updates} updates, {p.elapsed:.0f} s, "
