@@ -520,3 +520,17 @@ def test_generated_pools_validate_on_their_own_harbours_and_fleet_sizes_parse() 
     for bad in ("6", "0-2x1", "3-1x2"):
         with pytest.raises(ValueError, match="fleet sizes"):
             FleetSizes.parse(bad)
+
+
+def test_eval_all_takes_the_fleets_of_the_map_and_every_generalist(tmp_path, monkeypatch):
+    import policies.dddql.checkpoint as checkpoint
+    from policies.dddql.checkpoint import save_checkpoint
+    from policies.dddql.policy import checkpoints_for_grid
+
+    nets = {team: DuelingQNet(8, 16) for team in ("scout", "cleaner")}
+    for name, meta in (("room_fleet", {"grid": "room"}), ("other_fleet", {"grid": "other"}),
+                       ("everywhere", {"grid": "pool of 3 maps", "generalist": True})):
+        save_checkpoint(tmp_path / f"{name}.pt", nets, WorldConfig(), meta)
+    monkeypatch.setattr(checkpoint, "SHIPPED_DIR", tmp_path)
+    assert checkpoints_for_grid("room") == ["everywhere", "room_fleet"]
+    assert checkpoints_for_grid("a new harbour") == ["everywhere"]

@@ -60,7 +60,11 @@ class CheckpointPolicyFactory:
 
 
 def checkpoints_for_grid(grid_name: str) -> list[str]:
-    """Shipped checkpoints trained on a grid of this name (e.g. every scenario_A one)."""
+    """Shipped checkpoints trained on a grid of this name (e.g. every scenario_A one), and the
+    generalists (trained across maps), which belong to every map."""
     from .checkpoint import shipped_checkpoints
 
-    return [n for n in shipped_checkpoints() if load_checkpoint(n).metadata.get("grid") == grid_name]
+    def belongs(meta: dict) -> bool:
+        return bool(meta.get("generalist")) or meta.get("grid") == grid_name
+
+    return [n for n in shipped_checkpoints() if belongs(load_checkpoint(n).metadata)]

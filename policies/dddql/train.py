@@ -378,6 +378,7 @@ class Trainer:
             "fleet": ({"sizes": self.cfg.fleet_sizes} if self.fleet_sizes is not None else
                       {"scouts": self.world.n_scouts, "cleaners": self.world.n_cleaners}),
             "validation_maps": [g.name for g in self.validation],
+            "generalist": self.varied,  # trained across maps: evaluated on any map
             "train_config": asdict(self.cfg), "training_wall_seconds": round(p.elapsed, 1),
             "env_steps": p.env_steps, "episodes": p.episodes, "updates": p.updates,
             "validation_ptc": eval_ptc,
