@@ -543,8 +543,10 @@ def _breach(p: Probe, rec: dict[str, Any], home: tuple[float, float]) -> None:
             and p.speed_m_s < 0.3, 40.0)
     rec["rtl_home_m"] = _r(distance_m(home, p.position), 0)
     rec["rtl_mode_after"] = p.mode
-    reached = p.until(lambda m: "Reached destination" in getattr(m, "text", ""), 10.0)
-    rec["rtl_reached_text"] = reached is not None
+    # the text may have come while the wait above was pumping for the position: look back too
+    reached = any("Reached destination" in t for t in p.texts_since(started)) or p.until(
+        lambda m: "Reached destination" in getattr(m, "text", ""), 10.0) is not None
+    rec["rtl_reached_text"] = reached
     rec["rtl_reached_from_home_m"] = _r(distance_m(home, p.position), 0)
     status = p.fence_status
     rec["after_breach_fence_status"] = None if status is None else status.breach_status
