@@ -56,6 +56,7 @@ class SimOptions:
     zenoh_tls: bool = False  # also TLS with a local CA (mTLS) on the planner's endpoint
     autopilot: str = "mock"  # "mock": our SITL-like boats; "ardupilot": real Rover SITL
     ardurover: Path | None = None  # the ardurover binary (default: $TRASHFLEET_ARDUROVER)
+    view: Any = None  # a planner.view_server.ViewOptions: serve the live web view (--view)
 
 
 @dataclass
@@ -288,7 +289,8 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
     try:
         with open_run_log(out, state) as mission_log:
             bridge = Bridge(area=site.fence, signing=key, require_signing=key is not None)
-            async with ZenohBus.open(bus_config) as bus, bridge:
+            async with ZenohBus.open(bus_config) as bus, bridge, _mission_view(
+                    options, site, endpoints, credentials, out):
                 try:
                     await fleet.start()  # in the try: a boat that fails to start stops the rest
                     mission = Mission(site, core, bridge, bus, mission_log,
@@ -307,6 +309,18 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
             _drop_empty_log(out)
         raise
     return _report(site, policy, core, fleet, result, out, time.monotonic() - start)
+
+
+def _mission_view(options: SimOptions, site: Site, endpoints: list[str],
+                  credentials: BusCredentials | None, out: Path) -> Any:
+    """The operator's web view of this mission (``options.view``), logged in as the viewer;
+    a no-op context without it."""
+    if options.view is None:
+        return contextlib.nullcontext()
+    from .view_server import mission_view  # aiohttp only when a view is asked for
+
+    return mission_view(options.view, site, endpoints, credentials, out / "mission.jsonl",
+                        options.steps or site.mission_steps)
 
 
 def _check_same_autopilot(state: MissionState, autopilot: str) -> None:

@@ -2,7 +2,8 @@
 
 Adding a command is one function that declares its arguments, one that runs it, and one
 ``register(...)`` line (:mod:`planner.cli.dispatch`) at the bottom of the module that owns the
-job (here :mod:`~planner.cli.evaluate`, :mod:`~planner.cli.train`, :mod:`~planner.cli.mission`)::
+job (here :mod:`~planner.cli.evaluate`, :mod:`~planner.cli.train`, :mod:`~planner.cli.mission`,
+:mod:`~planner.cli.view`)::
 
     def _train_arguments(parser: argparse.ArgumentParser) -> None:
         parser.add_argument("--map", required=True)
@@ -17,7 +18,7 @@ A command reports a user mistake by raising :class:`CliError`: ``main`` prints i
 (``trashfleet <command>: error: ...``) and exits with status 2, without a traceback.
 """
 
-from . import evaluate, mission, train  # noqa: F401  (each registers its commands)
+from . import evaluate, mission, train, view  # noqa: F401  (each registers its commands)
 from .arguments import (
     add_world_arguments,
     config_arguments,

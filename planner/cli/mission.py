@@ -66,6 +66,10 @@ def _sim_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the ArduPilot Rover SITL binary for --autopilot ardupilot "
                              "(default: $TRASHFLEET_ARDUROVER; its default parameters are "
                              "read from params/ next to it)")
+    parser.add_argument("--view", action="store_true",
+                        help="serve the live web view of the mission on 127.0.0.1 "
+                             "(--view-port) and print its URL")
+    parser.add_argument("--view-port", type=int, default=8765, help="the view's port (8765)")
     _service_arguments(parser)
 
 
@@ -120,19 +124,41 @@ def _run_sim(args: argparse.Namespace) -> int:
     options = SimOptions(out=out, speedup=args.speedup, seed=args.seed, steps=args.steps,
                          free_ports=not args.site_ports, resume=bool(args.resume),
                          secure=not args.insecure, zenoh_tls=args.zenoh_tls,
-                         autopilot=args.autopilot, ardurover=ardurover)
+                         autopilot=args.autopilot, ardurover=ardurover, view=_view_options(args))
     steps = args.steps or site.mission_steps
     verb = "resuming the simulated mission" if args.resume else "simulated mission"
     boats = "ArduPilot SITL boats" if ardurover else "boats"
     print(f"{verb} on {site.name} ({site.path}): {len(site.vehicles)} {boats}, "
           f"{steps} steps, speed-up {args.speedup:g}x; writing {out}", flush=True)
+    if options.view is not None:
+        print(f"view: http://127.0.0.1:{options.view.port}/", flush=True)
     with _mission_progress(not args.no_progress, steps) as on_step:
-        report = _run_service(args, out, simulate(site, options, on_step=on_step))
+        try:
+            report = _run_service(args, out, simulate(site, options, on_step=on_step))
+        except ValueError as exc:  # the view's port taken (a ViewError) is one line too
+            if options.view is None:
+                raise
+            from planner.view_server import ViewError
+
+            if not isinstance(exc, ViewError):
+                raise
+            raise CliError(str(exc)) from None
     if isinstance(report, int):
         return report
     print(report.summary())
     print(f"report: {out / 'report.json'}\nfigure: {report.png}")
     return 0
+
+
+def _view_options(args: argparse.Namespace) -> Any:
+    """The web view's options for --view (None without it)."""
+    if not args.view:
+        return None
+    if not 1 <= args.view_port <= 65535:
+        raise CliError(f"--view-port {args.view_port}: expected 1..65535")
+    from planner.view_server import ViewOptions
+
+    return ViewOptions(port=args.view_port)
 
 
 def _ardurover(args: argparse.Namespace) -> Path | None:
