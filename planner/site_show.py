@@ -2,7 +2,8 @@
 
 The picture is drawn in the grid's own frame (UTM metres from the grid's south-west corner,
 north up), so cells are exact squares; the area outline and holes are the same projected
-polygons that built the mask.
+polygons that built the mask. The background and its scale bar are :mod:`planner.site_figure`'s,
+shared with ``mission.png`` and ``trashfleet replay``.
 """
 
 from __future__ import annotations
@@ -10,14 +11,15 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .site import Site, SiteConfigError, default_site_path, load_site
 
-WATER_COLOUR = "#7fb3e0"
-LAND_COLOUR = "#e3dccb"
-HOLE_COLOUR = "#c0392b"
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 DEPLOY_COLOUR = "#f39c12"
 
 
@@ -82,78 +84,50 @@ def _fleet_table(site: Site) -> list[str]:
 
 # -- the picture ---------------------------------------------------------------------------------
 def draw_site(site: Site, png_out: str | Path) -> Path:
-    """Write a PNG of the grid (water cells coloured) under the area outline, holes, deploy cells."""
-    import matplotlib
+    """Write a PNG of the grid in metres (see :mod:`planner.site_figure`) with the deploy cells."""
+    fig = site_figure(site)
+    png_out = Path(png_out)
+    png_out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png_out, dpi=110, bbox_inches="tight")
+    return png_out
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import ListedColormap
+
+def site_figure(site: Site) -> Figure:
+    """The site picture as a matplotlib Figure (object API: no pyplot state to leak)."""
+    from matplotlib.figure import Figure
     from matplotlib.patches import Patch
+
+    from .site_figure import background_legend, draw_site_background
 
     geo = site.geo
     h, w = geo.shape
     s = geo.cell_size_m
-    x0, y0 = geo.origin_utm
-    south = y0 - h * s  # plot frame: metres east of the west edge, north of the south edge
-
     plot_w = 7.5  # inches for the map itself; the legend sits to its right
-    fig, ax = plt.subplots(figsize=(plot_w + 2.5, min(11.0, max(3.5, plot_w * h / w + 1.6))))
-    ax.imshow(geo.mask, cmap=ListedColormap([LAND_COLOUR, WATER_COLOUR]), vmin=0, vmax=1,
-              origin="upper", extent=(0, w * s, 0, h * s), interpolation="nearest")
-    if max(h, w) <= 150:  # cell edges, when they are still big enough to see
-        ax.set_xticks(np.arange(0, w * s + 1e-6, s), minor=True)
-        ax.set_yticks(np.arange(0, h * s + 1e-6, s), minor=True)
-        ax.grid(which="minor", color="white", linewidth=0.3, alpha=0.6)
-    for ring in _rings_xy(geo.area_utm, x0, south, interiors=False):
-        ax.plot(*ring, color="black", linewidth=1.4)
-    holes = [r for h in geo.holes_utm for r in _rings_xy(h, x0, south, interiors=False)]
-    for ring in holes + list(_rings_xy(geo.area_utm, x0, south, interiors=True, exterior=False)):
-        ax.fill(*ring, facecolor="none", edgecolor=HOLE_COLOUR, hatch="///", linewidth=1.0)
-    ax.set_xlim(0, w * s)  # holes may reach past the grid (piers to the quay): clip to it
-    ax.set_ylim(0, h * s)
-    ax.set_aspect("equal")
-    rows, cols = site.deploy_cells[:, 0], site.deploy_cells[:, 1]
-    ax.scatter((cols + 0.5) * s, (h - rows - 0.5) * s, marker="s", s=_marker_size(fig, ax, s),
-               facecolor=DEPLOY_COLOUR, edgecolor="black", linewidth=0.5, zorder=3)
+    fig = Figure(figsize=(plot_w + 2.5, min(11.0, max(3.5, plot_w * h / w + 1.6))))
+    ax = fig.add_subplot()
+    frame = draw_site_background(ax, geo)
+    x, y = frame.cell_xy(site.deploy_cells[:, 0], site.deploy_cells[:, 1])
+    ax.scatter(x, y, marker="s", s=_marker_size(fig, ax, s), facecolor=DEPLOY_COLOUR,
+               edgecolor="black", linewidth=0.5, zorder=3)
     _decorate(ax, site, s, h)
-    ax.legend(handles=[
-        Patch(facecolor=WATER_COLOUR, label="water cell"),
-        Patch(facecolor=LAND_COLOUR, label="land / outside"),
-        Patch(facecolor="none", edgecolor="black", label="area outline"),
-        Patch(facecolor="none", edgecolor=HOLE_COLOUR, hatch="///", label="hole (pier, pontoon)"),
-        Patch(facecolor=DEPLOY_COLOUR, edgecolor="black", label="deploy cell"),
-    ], loc="upper left", bbox_to_anchor=(1.1, 1.0), fontsize=8, frameon=False)
-    png_out = Path(png_out)
-    png_out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png_out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return png_out
+    ax.legend(handles=[*background_legend(),
+                       Patch(facecolor=DEPLOY_COLOUR, edgecolor="black", label="deploy cell")],
+              loc="upper left", bbox_to_anchor=(1.1, 1.0), fontsize=8, frameon=False)
+    return fig
 
 
-def _rings_xy(geom, x0: float, south: float, interiors: bool, exterior: bool = True):
-    """(xs, ys) of the rings of a (multi)polygon, shifted into the plot frame."""
-    polys = getattr(geom, "geoms", [geom])
-    for poly in polys:
-        rings = ([poly.exterior] if exterior else []) + (list(poly.interiors) if interiors else [])
-        for ring in rings:
-            xy = np.asarray(ring.coords)
-            yield xy[:, 0] - x0, xy[:, 1] - south
-
-
-def _marker_size(fig, ax, cell_m: float) -> float:
+def _marker_size(fig: Figure, ax: Any, cell_m: float) -> float:
     """Scatter size (points^2) of about 70 % of a cell, so deploy cells read as cells."""
-    fig.canvas.draw()
+    fig.draw_without_rendering()  # applies the equal aspect, which shrinks the axes box
     x_span = np.diff(ax.get_xlim())[0]
     width_pt = ax.get_window_extent().width * 72.0 / fig.dpi
     return float((0.7 * cell_m / x_span * width_pt) ** 2)
 
 
-def _decorate(ax, site: Site, s: float, h: int) -> None:
+def _decorate(ax: Any, site: Site, s: float, h: int) -> None:
     from matplotlib.ticker import MaxNLocator
 
     geo = site.geo
-    ax.set_xlabel(f"metres east (UTM {geo.utm_zone} grid, west edge = 0)")
-    ax.set_ylabel("metres north (south edge = 0)")
     top = ax.secondary_xaxis("top", functions=(lambda m: m / s, lambda c: c * s))
     top.set_xlabel("col")
     top.xaxis.set_major_locator(MaxNLocator(integer=True))

@@ -534,3 +534,33 @@ def test_eval_all_takes_the_fleets_of_the_map_and_every_generalist(tmp_path, mon
     monkeypatch.setattr(checkpoint, "SHIPPED_DIR", tmp_path)
     assert checkpoints_for_grid("room") == ["everywhere", "room_fleet"]
     assert checkpoints_for_grid("a new harbour") == ["everywhere"]
+
+
+def test_training_writes_tensorboard_scalars_matching_log_csv_and_a_resume_appends(tmp_path):
+    """Every log.csv row is also in <run>/tensorboard/ as scalars at its env step; a resumed
+    run adds its own event file, and the two read back as one run."""
+    import csv
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from policies.dddql.run_log import TENSORBOARD_TAGS
+
+    out = tmp_path / "run"
+    common = {"map": "room", "variant": "plain", "out": str(out), "n_envs": 8, "buffer": 2_000,
+              "learning_starts": 200, "eval_every_seconds": 1.0, "eval_episodes": 2,
+              "checkpoint_every_seconds": 1e9, "save_replay": False, "world": ROOM_WORLD}
+    Trainer(room_grid(), TrainConfig(budget_seconds=2, **common), log=lambda _line: None).run()
+    Trainer(room_grid(), TrainConfig(budget_seconds=4, **common),
+            log=lambda _line: None).run(resume=True)
+    assert len(list((out / "tensorboard").glob("events.out.tfevents.*"))) == 2
+    with open(out / "log.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert sum(1 for r in rows if r["validation_ptc"]) >= 2, rows  # one row or more per run
+    events = EventAccumulator(str(out / "tensorboard"))
+    events.Reload()
+    assert set(TENSORBOARD_TAGS.values()) <= set(events.Tags()["scalars"])
+    for column, tag in TENSORBOARD_TAGS.items():
+        logged = {int(r["env_steps"]): float(r[column]) for r in rows
+                  if r[column] and r[column] != "nan"}
+        scalars = {e.step: e.value for e in events.Scalars(tag)}
+        assert scalars == pytest.approx(logged, rel=1e-6), tag

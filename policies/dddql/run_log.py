@@ -1,15 +1,83 @@
-"""A training run's log.csv: its columns, repairs for a resumed run, and the learning curve."""
+"""A training run's log.csv and TensorBoard scalars: its columns, repairs for a resumed run,
+and the learning curve."""
 
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
+from typing import IO, Any, Self
 
 import numpy as np
 
 LOG_COLUMNS = ["elapsed_s", "env_steps", "episodes", "updates", "epsilon", "loss_scout",
                "loss_cleaner", "recent_ptc", "validation_ptc", "env_steps_per_s", "updates_per_s",
                "lr"]
+
+# log.csv column -> TensorBoard tag; env_steps is the step of every scalar, and the rest of the
+# columns (elapsed, counters) are in the CSV for whoever needs them
+TENSORBOARD_TAGS = {
+    "validation_ptc": "ptc/validation",
+    "recent_ptc": "ptc/recent_training",
+    "loss_scout": "loss/scout",
+    "loss_cleaner": "loss/cleaner",
+    "epsilon": "schedule/epsilon",
+    "lr": "schedule/learning_rate",
+    "env_steps_per_s": "speed/env_steps_per_s",
+    "updates_per_s": "speed/updates_per_s",
+}
+
+
+class RunLog:
+    """One row at a time, to ``<run>/log.csv`` and as scalars to ``<run>/tensorboard/``.
+
+    Use as a context manager. The CSV is appended to (its header written when it is new), and
+    a resumed run adds a new event file beside the old ones, which TensorBoard reads as one
+    run. The row must have :data:`LOG_COLUMNS`' order; blank cells (no validation this row)
+    and NaN (no episode finished yet) give no scalar.
+    """
+
+    def __init__(self, run_dir: str | Path):
+        from torch.utils.tensorboard import SummaryWriter
+
+        run_dir = Path(run_dir)
+        self._file: IO[str] = open(run_dir / "log.csv", "a", newline="")
+        self._csv = csv.writer(self._file)
+        if self._file.tell() == 0:
+            self._csv.writerow(LOG_COLUMNS)
+        # flush_secs: a run stopped with Ctrl-C loses at most this much of its curves
+        self._tensorboard = SummaryWriter(str(run_dir / "tensorboard"), flush_secs=30)
+
+    def write(self, row: list[Any]) -> None:
+        """Append ``row`` to log.csv (flushed) and add its scalars at its env step."""
+        if len(row) != len(LOG_COLUMNS):
+            raise ValueError(f"a log row has {len(row)} cells, expected {len(LOG_COLUMNS)}")
+        self._csv.writerow(row)
+        self._file.flush()
+        values = dict(zip(LOG_COLUMNS, row, strict=True))
+        step = int(values["env_steps"])
+        for column, tag in TENSORBOARD_TAGS.items():
+            value = _number(values[column])
+            if value is not None:
+                self._tensorboard.add_scalar(tag, value, step)
+
+    def close(self) -> None:
+        self._tensorboard.close()
+        self._file.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def _number(cell: Any) -> float | None:
+    """A cell as a float, or None for a blank or NaN one (the lr column is text: '0.0001')."""
+    if cell is None or cell == "":
+        return None
+    value = float(cell)
+    return None if math.isnan(value) else value
 
 
 def upgrade_log_header(log_csv: Path) -> None:

@@ -23,7 +23,6 @@ shared by every agent of a team on every map, so any fleet size runs on them.
 from __future__ import annotations
 
 import copy
-import csv
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -48,7 +47,7 @@ from .inference import one_blas_thread, team_q_values, torch_q
 from .network import DuelingQNet, masked_argmax
 from .policy import DDDQLPolicy
 from .replay import PrioritizedReplay, features_rows
-from .run_log import LOG_COLUMNS, drop_log_rows_after, plot_learning_curve, upgrade_log_header
+from .run_log import RunLog, drop_log_rows_after, plot_learning_curve, upgrade_log_header
 from .train_config import TRAIN_SEED_LIMIT, TrainConfig
 
 VALIDATION_SEED0 = 5 * 10**16
@@ -471,9 +470,9 @@ class Trainer:
         upgrade_log_header(self.out / "log.csv")
         # numpy's BLAS on one thread: with both cores busy, OpenBLAS's threads made one
         # 150 x 150 feature build 1040 ms against 19 ms on one thread (measured)
-        with one_blas_thread(), open(self.out / "log.csv", "a", newline="") as log_file:
+        with one_blas_thread(), RunLog(self.out) as run_log:
             self.start_acting()
-            final = self._loop(log_file)
+            final = self._loop(run_log)
         plot_learning_curve(self.out / "log.csv", self.out / "learning_curve.png")
         self.log(f"done: {p.env_steps} env steps, {p.updates} updates, {p.elapsed:.0f} s, "
                  f"final validation PTC {final:.2f}, best {p.best_eval_ptc:.2f}")
@@ -489,12 +488,9 @@ class Trainer:
         self.env_step()
         self.learn()
 
-    def _loop(self, log_file) -> float:
+    def _loop(self, run_log: RunLog) -> float:
         """Train until the budget is spent; returns the final validation PTC."""
         cfg, p = self.cfg, self.progress
-        writer = csv.writer(log_file)
-        if log_file.tell() == 0:
-            writer.writerow(LOG_COLUMNS)
         start = time.monotonic() - p.elapsed
         last_eval = last_ckpt = last_print = time.monotonic()
         rate_mark = (time.monotonic(), p.env_steps, p.updates)
@@ -519,8 +515,7 @@ class Trainer:
                        self.teams["cleaner"].last_loss, round(recent, 2),
                        "" if validation is None else round(validation, 2),
                        round(steps_rate, 1), round(upd_rate, 2), f"{self.learning_rate():.3g}"]
-                writer.writerow(row)
-                log_file.flush()
+                run_log.write(row)  # log.csv and the TensorBoard scalars
                 self.log(self._status_line(recent, validation, steps_rate, upd_rate))
             if now - last_ckpt >= cfg.checkpoint_every_seconds:
                 self.save()
