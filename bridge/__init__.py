@@ -4,7 +4,8 @@ Public API: :class:`Bridge` (links, routing by system id, heartbeat, link-loss w
 :class:`Vehicle` (arm, modes, goto, hold, RTL, fence, telemetry), :class:`Telemetry`
 snapshots, the :mod:`bridge.errors` exceptions, the mission protocol types, and MAVLink 2
 signing (:mod:`bridge.signing`: key files, the signature rules). What the bridge lets in is
-range-checked by :mod:`bridge.edge`.
+range-checked by :mod:`bridge.edge`. :class:`Forwarder` (:mod:`bridge.forward`) shares the
+boats with a ground station such as QGroundControl.
 
 The names below load their module (and with it pymavlink) on first use, so that importing a
 submodule that needs no MAVLink (:mod:`bridge.reject_log`, used by the Zenoh bus client) stays
@@ -35,6 +36,7 @@ if TYPE_CHECKING:
         VehicleNotFound,
         WrongMode,
     )
+    from .forward import Forwarder
     from .geo import distance_m
     from .link import Link
     from .mission_protocol import Fence, MissionItem
@@ -50,6 +52,7 @@ __getattr__, __dir__, _ = lazy.attach(__name__, submod_attrs={
                "CommandRefused", "CommandTimeout", "MissionTransferError", "ModeError",
                "ParamMissing", "ParamNotSet", "TargetNotAccepted", "TargetOutsideArea",
                "TransportError", "VehicleLost", "VehicleNotFound", "WrongMode"],
+    "forward": ["Forwarder"],
     "link": ["Link"],
     "mission_protocol": ["Fence", "MissionItem"],
     "params": ["ParamValue"],
@@ -63,7 +66,8 @@ __getattr__, __dir__, _ = lazy.attach(__name__, submod_attrs={
 
 __all__ = [
     "LOST_AFTER_S", "Address", "Area", "ArmingRefused", "BackgroundTaskFailed", "Bridge",
-    "BridgeError", "BridgeTimeout", "CommandRefused", "CommandTimeout", "Fence", "Link",
+    "BridgeError", "BridgeTimeout", "CommandRefused", "CommandTimeout", "Fence", "Forwarder",
+    "Link",
     "MissionItem", "MissionTransferError", "ModeError", "ParamMissing", "ParamNotSet",
     "ParamValue", "SigningPolicy", "StatusText",
     "StreamRates", "TargetNotAccepted", "TargetOutsideArea", "Telemetry", "TransportError",

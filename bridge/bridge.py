@@ -47,6 +47,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from . import edge
 from .errors import BackgroundTaskFailed, BridgeError, VehicleNotFound
+from .forward import Forwarder
 from .link import GCS_COMPID, GCS_SYSID, Link
 from .signing import Signing, SigningPolicy
 from .transport import Address, Peer
@@ -114,6 +115,7 @@ class Bridge:
         self._failure_task = ""
         self._failed = asyncio.Event()
         self._links: list[Link] = []
+        self._forwards: list[Forwarder] = []
         self._vehicles: dict[int, Vehicle] = {}
         self._arrivals: dict[int, asyncio.Event] = {}
         self._event_queues: list[asyncio.Queue] = []
@@ -149,6 +151,9 @@ class Bridge:
         for link in self._links:
             await link.close()
         self._links.clear()
+        for forward in self._forwards:
+            await forward.close()
+        self._forwards.clear()
         self._rejects.flush()
         self._started = False
 
@@ -190,6 +195,32 @@ class Bridge:
         self._links.append(link)
         self._send_heartbeat(link)  # lets a udpout peer learn our address at once
         return link
+
+    async def add_forward(self, address: str) -> Forwarder:
+        """Forward every boat's accepted frames to a ground station at ``address``
+        (``udpout:`` or ``udpin:``) and route its frames back to the boats; see
+        :mod:`bridge.forward` for what is let through and why it is signed."""
+        await self.start()
+        forward = Forwarder(address, route_of=self._route_of, boats=lambda: list(self._vehicles),
+                            signing=self.signing, on_reject=self._reject,
+                            index=len(self._forwards))
+        await forward.open()
+        self._forwards.append(forward)
+        return forward
+
+    @property
+    def forwards(self) -> list[Forwarder]:
+        """Open ground-station forwards."""
+        return list(self._forwards)
+
+    def _route_of(self, sysid: int) -> tuple[Link, Peer] | None:
+        vehicle = self._vehicles.get(sysid)
+        return None if vehicle is None else vehicle.route
+
+    def _to_ground(self, msg: mavlink.MAVLink_message) -> None:
+        """A boat's accepted frame, as received, to every forwarded ground station."""
+        for forward in self._forwards:
+            forward.from_boat(msg.get_msgbuf())
 
     @property
     def links(self) -> list[Link]:
@@ -251,7 +282,12 @@ class Bridge:
             return
         target = getattr(msg, "target_system", 0)
         if target not in (0, self.sysid):
-            return  # meant for another ground station on the same link
+            # meant for another ground station: perhaps a forwarded one (an ack to its command)
+            vehicle = self._vehicles.get(src)
+            if (vehicle is not None and (authenticated or (link, peer) == vehicle.route)
+                    and edge.check(msg) is None):
+                self._to_ground(msg)
+            return
         if (refusal := edge.check(msg)) is not None:
             self._reject(refusal, f"system {src} on {link.address}")
             return
@@ -268,6 +304,7 @@ class Bridge:
             self._reject("spoofed route", f"system {src} from {peer} on {link.address}, "
                          f"but it is heard from {vehicle.route[1]} on {vehicle.route[0].address}")
             return
+        self._to_ground(msg)
         vehicle.handle(msg, now, authenticated=authenticated)
         if is_heartbeat and vehicle.lost:
             vehicle.set_lost(False)

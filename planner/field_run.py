@@ -30,6 +30,8 @@ async def run_mission(site: Site, out: Path, steps: int | None = None,
         bridge = Bridge(area=site.fence, signing=site.signing_keys or None,
                         require_signing=site.require_signing)
         async with ZenohBus.open(bus_config) as bus, bridge:
+            for address in site.forward:  # the operator's QGroundControl / MAVProxy
+                await bridge.add_forward(address)
             options = MissionOptions(steps=steps, speedup=speedup, state_dir=out)
             mission = Mission(site, core, bridge, bus, mission_log, options, resume=state)
             return await mission.run()

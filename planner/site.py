@@ -177,6 +177,11 @@ class Site:
         return bool(self.signing_keys) and (signing is None or signing.require)
 
     @property
+    def forward(self) -> tuple[str, ...]:
+        """Ground stations the bridge shares the boats with (the site's ``forward:``)."""
+        return tuple(self.config.forward)
+
+    @property
     def zenoh(self) -> ZenohConfig:
         return self.config.zenoh
 

@@ -97,6 +97,33 @@ def _check_mavlink(value: str) -> str:
 
 MavlinkAddress = Annotated[str, AfterValidator(_check_mavlink)]
 
+_FORWARD_RE = re.compile(r"^(udpin|udpout|udp):([^:\s]+):(\d+)$")
+
+
+def check_forward(value: str) -> str:
+    """``value`` if it is a UDP forward address (``udpout:``/``udpin:``); ValueError saying
+    what is expected otherwise."""
+    match = _FORWARD_RE.match(value)
+    if match and 1 <= int(match.group(3)) <= 65535:
+        return value
+    raise ValueError("expected a ground station's UDP address such as "
+                     f"'udpout:127.0.0.1:14550' or 'udpin:127.0.0.1:14551', got {value!r}")
+
+
+ForwardAddress = Annotated[MavlinkAddress, AfterValidator(check_forward)]
+"""Where the bridge forwards the fleet's MAVLink to a ground station (``forward:``)."""
+
+
+def forward_is_local(address: str) -> bool:
+    """True when a forward address stays on this host (loopback or ``localhost``)."""
+    host = address.split(":")[1]
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name could resolve anywhere
+
 
 def _check_zenoh_endpoint(value: str) -> str:
     match = _ZENOH_ENDPOINT_RE.match(value)
@@ -348,3 +375,21 @@ class SiteConfig(_Strict):
     autopilot: AutopilotConfig = Field(default_factory=AutopilotConfig)
     policy: PolicyConfig = Field(default_factory=PolicyConfig)
     mavlink_signing: MavlinkSigningConfig | None = None
+    forward: list[ForwardAddress] = Field(
+        default_factory=list, description="ground stations (QGroundControl, MAVProxy) the "
+        "bridge shares the boats with, e.g. 'udpout:127.0.0.1:14550'; what they send is signed "
+        "with the fleet's key, so each is trusted like the planner")
+    forward_allow_remote: bool = Field(
+        default=False, description="allow forward addresses beyond loopback: whoever can send "
+        "from such an address commands the boats")
+
+    @model_validator(mode="after")
+    def _forward_local(self) -> Self:
+        if not self.forward_allow_remote:
+            remote = [a for a in self.forward if not forward_is_local(a)]
+            if remote:
+                raise ValueError(
+                    f"forward addresses {remote} are not loopback (expected e.g. "
+                    "'udpout:127.0.0.1:14550'): set forward_allow_remote: true to share the "
+                    "boats with a ground station on another machine, which can then command them")
+        return self

@@ -70,6 +70,9 @@ def _sim_arguments(parser: argparse.ArgumentParser) -> None:
                         help="serve the live web view of the mission on 127.0.0.1 "
                              "(--view-port) and print its URL")
     parser.add_argument("--view-port", type=int, default=8765, help="the view's port (8765)")
+    parser.add_argument("--forward", action="append", default=[], metavar="ADDRESS",
+                        help="share the boats with a ground station (QGroundControl, MAVProxy) "
+                             "on this host, e.g. udpout:127.0.0.1:14550; repeatable")
     _service_arguments(parser)
 
 
@@ -124,7 +127,8 @@ def _run_sim(args: argparse.Namespace) -> int:
     options = SimOptions(out=out, speedup=args.speedup, seed=args.seed, steps=args.steps,
                          free_ports=not args.site_ports, resume=bool(args.resume),
                          secure=not args.insecure, zenoh_tls=args.zenoh_tls,
-                         autopilot=args.autopilot, ardurover=ardurover, view=_view_options(args))
+                         autopilot=args.autopilot, ardurover=ardurover, view=_view_options(args),
+                         forward=_forward_options(args))
     steps = args.steps or site.mission_steps
     verb = "resuming the simulated mission" if args.resume else "simulated mission"
     boats = "ArduPilot SITL boats" if ardurover else "boats"
@@ -148,6 +152,21 @@ def _run_sim(args: argparse.Namespace) -> int:
     print(report.summary())
     print(f"report: {out / 'report.json'}\nfigure: {report.png}")
     return 0
+
+
+def _forward_options(args: argparse.Namespace) -> tuple[str, ...]:
+    """--forward addresses, checked as the site's ``forward:`` is (loopback only here)."""
+    from planner.site_schema import check_forward, forward_is_local
+
+    for address in args.forward:
+        try:
+            check_forward(address)
+        except ValueError as exc:
+            raise CliError(f"--forward: {exc}") from None
+        if not forward_is_local(address):
+            raise CliError(f"--forward {address}: not loopback; a ground station on another "
+                           "machine goes in the site's forward: with forward_allow_remote: true")
+    return tuple(args.forward)
 
 
 def _view_options(args: argparse.Namespace) -> Any:
