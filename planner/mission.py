@@ -423,7 +423,7 @@ class Mission:
             return
         grid = self.core.grid
         self.log.header(
-            site=self.site.name, site_file=str(self.site.path), run=self.run_id.id,
+            site=self.site.name, site_file=str(self.site.path.resolve()), run=self.run_id.id,
             started=self.run_id.started, steps=steps, cell_size_m=self.site.cell_size_m,
             shape=list(grid.shape), mask=["".join("1" if x else "0" for x in row) for row in grid.mask],
             vehicles=[{"id": v.id, "team": v.team, "sysid": v.sysid} for v in self.site.vehicles],

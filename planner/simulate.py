@@ -57,6 +57,7 @@ class SimOptions:
     autopilot: str = "mock"  # "mock": our SITL-like boats; "ardupilot": real Rover SITL
     ardurover: Path | None = None  # the ardurover binary (default: $TRASHFLEET_ARDUROVER)
     view: Any = None  # a planner.view_server.ViewOptions: serve the live web view (--view)
+    forward: tuple[str, ...] = ()  # more ground-station forwards than the site's (--forward)
 
 
 @dataclass
@@ -291,6 +292,8 @@ async def simulate(site: Site, options: SimOptions, policy: Policy | None = None
             bridge = Bridge(area=site.fence, signing=key, require_signing=key is not None)
             async with ZenohBus.open(bus_config) as bus, bridge, _mission_view(
                     options, site, endpoints, credentials, out):
+                for address in dict.fromkeys((*site.forward, *options.forward)):
+                    await bridge.add_forward(address)  # the operator's QGroundControl
                 try:
                     await fleet.start()  # in the try: a boat that fails to start stops the rest
                     mission = Mission(site, core, bridge, bus, mission_log,
@@ -382,6 +385,6 @@ def _report(site: Site, policy: Policy, core: PlannerCore, fleet: SimulatedFleet
         wall_s=wall_s, rejected=dict(result.rejected), log=str(out / "mission.jsonl"),
         edge=result.edge,
     )
-    report.png = str(render_mission(out / "mission.jsonl", out / "mission.png"))
+    report.png = str(render_mission(out / "mission.jsonl", out / "mission.png", site=site))
     (out / "report.json").write_text(json.dumps(dataclasses.asdict(report), indent=2) + "\n")
     return report
