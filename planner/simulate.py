@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import dataclasses
 import json
+import logging
 import socket
 import time
 from collections.abc import Callable
@@ -21,7 +22,7 @@ from typing import Any, Literal, Protocol, cast
 
 import numpy as np
 
-from bridge import Bridge, generate_signing_key, load_signing_key
+from bridge import Bridge, distance_m, generate_signing_key, load_signing_key
 from policies.base import Policy
 from sim.field_world import FieldWorld
 from sim.metrics import mse_paper, mse_plain
@@ -38,6 +39,8 @@ from .mission import Mission, MissionOptions, MissionResult
 from .mission_state import MissionState, MissionStateError, open_run_log
 from .site import Site
 from .site_policy import site_policy
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -214,12 +217,23 @@ class SimulatedFleet:
                     pub.publish(self.world.detect(lat, lon, v.camera_radius_m, self.rng))
 
     def _start_position(self, i: int) -> tuple[float, float]:
-        """A boat's deployment cell, or where it was when the mission was stopped."""
-        if self._start_positions is not None:
-            return self._start_positions[i]
-        r, c = self.site.deploy_cells[i]
+        """A boat's deployment cell, or where it was when the mission was stopped. A boat that
+        stopped beyond the water area (a hold that coasted past the edge) starts at the nearest
+        water cell instead: an autopilot refuses to arm while it breaches its fence."""
+        if self._start_positions is None:
+            return self._cell_position(*self.site.deploy_cells[i])
+        lat, lon = self._start_positions[i]
+        if self.site.fence.contains(lat, lon):
+            return lat, lon
+        moved = self._cell_position(*self.site.geo.nearest_water_cell(lat, lon))
+        log.warning("boat %s stopped outside the water area (%.6f, %.6f): it starts at the "
+                    "nearest water cell, %.1f m away", self.site.vehicles[i].id, lat, lon,
+                    distance_m(lat, lon, *moved))
+        return moved
+
+    def _cell_position(self, row: int, col: int) -> tuple[float, float]:
         # cell_to_latlon gives the (lat, lon) pair
-        return cast(tuple[float, float], tuple(float(x) for x in self.site.geo.cell_to_latlon(r, c)))
+        return cast(tuple[float, float], tuple(float(x) for x in self.site.geo.cell_to_latlon(row, col)))
 
     def snapshot(self) -> dict[str, np.ndarray]:
         """The simulated world for the mission state: trash, camera noise stream, boats."""

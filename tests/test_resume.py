@@ -176,3 +176,27 @@ def test_saved_autopilot_originals_that_are_not_a_parameter_table_are_refused(sa
     good = MissionState(steps_done=1, runs=[], log_bytes=0, belief={}, belief_head=0,
                         meta={"autopilot_originals": {"scout-1": {"WP_SPEED": 5}}})
     assert good.autopilot_originals() == {"scout-1": {"WP_SPEED": 5.0}}
+
+
+def test_a_boat_that_stopped_beyond_the_water_restarts_at_the_nearest_water_cell() -> None:
+    """An autopilot refuses to arm while it breaches its fence: a resumed boat whose saved
+    position is off the water starts at the nearest water cell; one on the water where it was."""
+    import numpy as np
+
+    from bridge import distance_m
+    from planner.simulate import SimOptions, SimulatedFleet
+    from planner.site import load_site
+
+    site = load_site(POND)
+    fleet = SimulatedFleet(site, SimOptions(out=Path("unused")), endpoints=[])
+    water = [fleet._start_position(i) for i in range(len(site.vehicles))]
+    north = float(site.geo.cell_to_latlon(0, 0)[0]) + 0.001  # ~110 m north of the grid
+    outside = (north, water[1][1])
+    assert not site.fence.contains(*outside)
+    fleet._restore({**fleet.snapshot(),
+                    "boat_positions": np.array([water[0], outside, *water[2:]], float)})
+    assert fleet._start_position(0) == water[0]
+    moved = fleet._start_position(1)
+    assert site.fence.contains(*moved)
+    row, col = site.geo.nearest_water_cell(*outside)
+    assert distance_m(*moved, *site.geo.cell_to_latlon(row, col)) < 0.01

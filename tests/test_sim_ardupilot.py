@@ -19,6 +19,7 @@ import pytest
 from bridge import distance_m
 from planner import cli
 from planner.mission_log import read_log
+from planner.site import load_site
 from sim.sitl.ardupilot import (
     ARDUROVER_ENV,
     ArduPilotError,
@@ -90,7 +91,10 @@ def test_sim_flies_real_ardupilot_boats_and_resumes_where_they_stopped(tmp_path,
     report = json.loads((out / "report.json").read_text())
     assert report["reason"] == "completed" and report["steps"] == 12
     homes = _homes(out)
+    site = load_site(POND)
     for v, (lat, lon) in zip(log.header["vehicles"], saved, strict=True):
+        if not site.fence.contains(lat, lon):  # a hold coasted past the edge: nearest water
+            lat, lon = site.geo.cell_to_latlon(*site.geo.nearest_water_cell(lat, lon))
         assert distance_m(*homes[v["id"]], lat, lon) < 0.5
 
 
