@@ -29,6 +29,7 @@ from planner.mission_log import read_log
 from planner.simulate import SimOptions, simulate
 from planner.site import load_site
 from tests.mavlink_fixtures import Attacker, heartbeat, position, sys_status
+from tests.test_bus_security import wait_until
 
 POND = Path(__file__).parent / "fixtures_site" / "mission_pond.yaml"
 SPEEDUP = 100.0
@@ -103,6 +104,9 @@ async def test_a_compromised_boat_cannot_crash_blind_or_speak_for_others(pond, t
         point = {"lat": 50.3459, "lon": -4.1486, "confidence": 0.99}
 
         def barrage():
+            # a put before zenoh knows the planner's subscriber is lost on the way (seen under
+            # load: every frame before the flood went missing): wait for the route first
+            wait_until(lambda: own.matching_status.matching and other.matching_status.matching)
             own.put(b"x" * 10_000_000)  # far beyond a camera frame
             own.put(b"[" * 60_000)  # nested deeper than any message
             own.put(frame("scout-1", seq=-5))
