@@ -156,6 +156,13 @@ def endpoint_is_local(endpoint: str) -> bool:
         return False  # a host name could resolve anywhere
 
 
+def refuse_beyond_loopback(what: str, remote: list[str], example: str, switch: str) -> None:
+    """The one error for addresses beyond this machine's loopback that a switch must allow."""
+    if remote:
+        raise ValueError(f"{what} {remote} are not loopback (expected e.g. {example}): "
+                         f"set {switch}")
+
+
 def _check_key_prefix(value: str) -> str:
     chunks = value.split("/")
     if any(not c or any(ch in c for ch in "*$#?") or c != c.strip() or " " in c for c in chunks):
@@ -339,12 +346,10 @@ class ZenohConfig(_Strict):
         if self.mode == "client" and self.listen:
             raise ValueError("mode 'client' does not listen: leave listen empty")
         if not self.allow_remote:
-            remote = [e for e in self.listen if not endpoint_is_local(e)]
-            if remote:
-                raise ValueError(
-                    f"listen endpoints {remote} are not loopback (expected e.g. "
-                    "'tcp/127.0.0.1:7447'): set allow_remote: true to listen on a real "
-                    "network (a field router), with credentials and tls/ endpoints")
+            refuse_beyond_loopback(
+                "listen endpoints", [e for e in self.listen if not endpoint_is_local(e)],
+                "'tcp/127.0.0.1:7447'", "allow_remote: true to listen on a real network (a "
+                "field router), with credentials and tls/ endpoints")
             if self.multicast_scouting or self.gossip_scouting:
                 raise ValueError("scouting reaches beyond this host: it needs allow_remote: true")
         if self.credentials is not None and self.mode != "router":
@@ -386,10 +391,8 @@ class SiteConfig(_Strict):
     @model_validator(mode="after")
     def _forward_local(self) -> Self:
         if not self.forward_allow_remote:
-            remote = [a for a in self.forward if not forward_is_local(a)]
-            if remote:
-                raise ValueError(
-                    f"forward addresses {remote} are not loopback (expected e.g. "
-                    "'udpout:127.0.0.1:14550'): set forward_allow_remote: true to share the "
-                    "boats with a ground station on another machine, which can then command them")
+            refuse_beyond_loopback(
+                "forward addresses", [a for a in self.forward if not forward_is_local(a)],
+                "'udpout:127.0.0.1:14550'", "forward_allow_remote: true to share the boats with "
+                "a ground station on another machine, which can then command them")
         return self
