@@ -30,7 +30,6 @@ own links: UDP sends are non-blocking, a ground station that does not keep up lo
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import time
 from collections import OrderedDict
@@ -42,7 +41,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from .errors import TransportError
 from .link import make_codec
 from .signing import SigningPolicy
-from .transport import Address, Peer, parse_address
+from .transport import Address, Peer, UdpTransport, parse_address
 
 if TYPE_CHECKING:
     from .link import Link
@@ -75,18 +74,6 @@ def check_forward_address(text: str) -> Address:
     return address
 
 
-class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, owner: Forwarder) -> None:
-        self._owner = owner
-
-    def datagram_received(self, data: bytes, addr: tuple) -> None:
-        self._owner._received(data, (addr[0], addr[1]))
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP "port unreachable" while no ground station is up: expected, keep going
-        log.debug("forward: %s", exc)
-
-
 class _Bucket:
     """A token bucket: ``take()`` is False once more than the rate (plus burst) was taken."""
 
@@ -116,13 +103,12 @@ class Forwarder:
         self._route_of, self._boats = route_of, boats
         self._signing, self._on_reject = signing, on_reject
         self.link_id = (FORWARD_LINK_ID + index) & 0xFF
-        self._sock: asyncio.DatagramTransport | None = None
-        self._peers: OrderedDict[Peer, None] = OrderedDict()  # ground stations, oldest first
+        # the ground stations: udpout's one address, or the udpin callers most recently heard
+        self._udp = UdpTransport(self.address, self._received, max_peers=MAX_GCS_PEERS)
         self._fixed: tuple[str, int] | None = None
         if self.address.kind == "udpout":
             host = "127.0.0.1" if self.address.host == "localhost" else self.address.host
             self._fixed = (host, self.address.port)
-            self._peers[self._fixed] = None
         self._codecs: OrderedDict[tuple[int, int, bytes], mavlink.MAVLink] = OrderedDict()
         self._bucket = _Bucket(ROUTE_RATE_HZ, ROUTE_BURST)
         self.sent = 0  # frames copied to the ground station(s)
@@ -130,47 +116,37 @@ class Forwarder:
 
     async def open(self) -> None:
         """Bind the socket (raises TransportError)."""
-        loop = asyncio.get_running_loop()
-        if self.address.kind == "udpin":
-            local = (self.address.host, self.address.port)
-        else:  # an ephemeral port on loopback when the ground station is there
-            local = ("127.0.0.1" if self._fixed and self._fixed[0] == "127.0.0.1" else "", 0)
         try:
-            self._sock, _ = await loop.create_datagram_endpoint(lambda: _Datagrams(self),
-                                                                local_addr=local)
-        except OSError as exc:
-            raise TransportError(f"cannot open forward {self.address}: {exc}") from exc
+            await self._udp.open()
+        except TransportError as exc:
+            raise TransportError(f"cannot open forward {self.address}: {exc.__cause__ or exc}") from exc
 
     async def close(self) -> None:
         """Close the socket."""
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        await self._udp.close()
 
     @property
     def local_port(self) -> int:
         """The port we send from and listen on (0 while closed)."""
-        return 0 if self._sock is None else self._sock.get_extra_info("sockname")[1]
+        return self._udp.local_port
 
     # -- boats -> ground station ---------------------------------------------------------------
 
     def from_boat(self, frame: bytes | bytearray) -> None:
         """Copy one frame a boat sent (accepted by the bridge) to every ground station."""
-        sock = self._sock
-        if sock is None or sock.is_closing():
+        if not self._udp.is_open:
             return
         # asyncio queues what the socket cannot take at once, without bound: bound it here
-        backlog = getattr(sock, "get_write_buffer_size", lambda: 0)()
-        if backlog > MAX_BACKLOG_BYTES:
+        if self._udp.write_backlog > MAX_BACKLOG_BYTES:
             self._on_reject("forward: ground station backlog", str(self.address))
             return
-        for peer in self._peers:
-            sock.sendto(bytes(frame), cast(tuple[str, int], peer))
+        self._udp.send(bytes(frame))
         self.sent += 1
 
     # -- ground station -> boats ---------------------------------------------------------------
 
-    def _received(self, data: bytes, addr: tuple[str, int]) -> None:
+    def _received(self, data: bytes, peer: Peer) -> None:
+        addr = cast(tuple[str, int], peer)
         if not self._takes_from(addr):
             self._on_reject("forward: not the ground station", f"{addr} on {self.address}")
             return
@@ -193,14 +169,8 @@ class Forwarder:
 
     def _takes_from(self, addr: tuple[str, int]) -> bool:
         """Whether we take ``addr``'s datagrams: a udpout forward only from the address it
-        sends to; a udpin one from anyone (then answered too, the most recent few)."""
-        if self._fixed is not None:
-            return addr == self._fixed
-        self._peers.pop(addr, None)
-        self._peers[addr] = None  # (re)inserted last: the most recently heard
-        if len(self._peers) > MAX_GCS_PEERS:
-            self._peers.popitem(last=False)
-        return True
+        sends to; a udpin one from anyone (the transport answers the most recent few)."""
+        return self._fixed is None or addr == self._fixed
 
     def _route(self, msg: mavlink.MAVLink_message, addr: tuple[str, int]) -> None:
         kind, src = msg.get_type(), msg.get_srcSystem()

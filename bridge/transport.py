@@ -142,7 +142,7 @@ class Transport(ABC):
 
 
 class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, owner: _UdpTransport) -> None:
+    def __init__(self, owner: UdpTransport) -> None:
         self._owner = owner
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
@@ -158,12 +158,14 @@ MAX_UDP_PEERS = 32
 port, and each remembered sender gets our broadcasts, so the set must not grow without end."""
 
 
-class _UdpTransport(Transport):
-    """``udpin`` (peers learnt from what arrives, at most MAX_UDP_PEERS) and ``udpout`` (one
+class UdpTransport(Transport):
+    """``udpin`` (peers learnt from what arrives, at most ``max_peers``) and ``udpout`` (one
     fixed peer)."""
 
-    def __init__(self, address: Address, on_data: DataCallback) -> None:
+    def __init__(self, address: Address, on_data: DataCallback,
+                 max_peers: int = MAX_UDP_PEERS) -> None:
         super().__init__(address, on_data)
+        self.max_peers = max_peers
         self._sock: asyncio.DatagramTransport | None = None
         self._peers: OrderedDict[Peer, None] = OrderedDict()  # least recently heard first
         if address.kind == "udpout":
@@ -190,7 +192,7 @@ class _UdpTransport(Transport):
         if self.address.kind == "udpin":
             self._peers[addr] = None
             self._peers.move_to_end(addr)
-            if len(self._peers) > MAX_UDP_PEERS:
+            if len(self._peers) > self.max_peers:
                 self._peers.popitem(last=False)
         self._on_data(data, addr)
 
@@ -216,6 +218,18 @@ class _UdpTransport(Transport):
     @property
     def peers(self) -> list[Peer]:
         return list(self._peers)
+
+    @property
+    def is_open(self) -> bool:
+        """Whether the socket is bound and not closing."""
+        return self._sock is not None and not self._sock.is_closing()
+
+    @property
+    def write_backlog(self) -> int:
+        """Bytes asyncio holds that the socket did not take yet (it queues them unbounded)."""
+        if self._sock is None:
+            return 0
+        return int(getattr(self._sock, "get_write_buffer_size", lambda: 0)())
 
     def has_peer(self, peer: Peer) -> bool:
         return True  # a UDP sender has no connection to lose: only its silence tells
@@ -429,7 +443,7 @@ def make_transport(address: Address | str, on_data: DataCallback) -> Transport:
     if isinstance(address, str):
         address = parse_address(address)
     if address.kind in ("udpin", "udpout"):
-        return _UdpTransport(address, on_data)
+        return UdpTransport(address, on_data)
     if address.kind == "tcp":
         return _TcpClient(address, on_data)
     if address.kind == "tcpin":
