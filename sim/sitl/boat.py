@@ -108,7 +108,7 @@ from .boat_fence import (
     fence_names,
 )
 from .boat_mission import _MISSION_TYPES, _MissionProtocol, _Upload
-from .boat_model import BoatModel, BoatParams
+from .boat_model import BoatModel, BoatParams, PolygonEdges
 from .boat_modes import _THROTTLE_OFF_MODES, MODE_NAMES, MODELLED_MODES, MODES
 from .boat_params import _ParamProtocol
 from .boat_telemetry import FIRMWARE, _Telemetry
@@ -303,6 +303,9 @@ class SitlBoat(_FenceBehaviour, _Telemetry, _Commands, _MissionProtocol, _ParamP
         self._fence_recovery_until = -math.inf
         self._circle_backup_m = 0.0
         self._avoid_limiting = False
+        self._fence_geometry = None
+        self._warned_slow = False
+        self._edges_near = PolygonEdges()
         self._param_queue: list[int] = []
         self._port = port
         self._gcs_port = gcs_port
@@ -540,18 +543,31 @@ class SitlBoat(_FenceBehaviour, _Telemetry, _Commands, _MissionProtocol, _ParamP
             wall = loop.time()
             if wall - next_tick > 5 * period:
                 next_tick = wall  # we were starved: do not burst to catch up
-            sim_now = (wall - self._wall0) * self.speedup
+            sim_now = self._sim_clock(wall, 5 * period)
             self._step(sim_now - self._sim_now, sim_now)
             self._sim_now = sim_now
             self._emit_streams(sim_now, wall)
             self._send_params()
             self._check_upload(wall)
 
+    def _sim_clock(self, wall: float, max_wall_s: float) -> float:
+        """Simulated seconds since boot at ``wall``. A tick simulates at most ``max_wall_s``
+        of wall time: a machine that cannot keep up with the speed-up runs the boat slower
+        (as SITL does) instead of simulating ever longer steps that starve everything else."""
+        behind = wall - self._wall0 - self._sim_now / self.speedup - max_wall_s
+        if behind > 0:
+            self._wall0 += behind
+            if not self._warned_slow:
+                self._warned_slow = True
+                log.warning("simulated boat %d: the machine cannot keep up with a %gx "
+                            "speed-up; the boat runs slower than that", self.sysid, self.speedup)
+        return (wall - self._wall0) * self.speedup
+
     def _step(self, dt: float, sim_now: float) -> None:
         self._boot_events(sim_now)
         self._navigate()
         powered = self.armed and self.mode not in _THROTTLE_OFF_MODES
-        cap = self._avoidance_cap if powered and self._avoidance_on() else None
+        cap = self.avoidance_cap_for(dt) if powered and self._avoidance_on() else None
         self._avoid_limiting = False
         reached = self.model.step(dt, powered=powered, speed_cap=cap)
         if self.armed:

@@ -16,7 +16,14 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .autopilot_params import ParamTable
-from .boat_model import BoatModel, offset_m, point_in_polygon, ray_to_circle_m, ray_to_polygon_m
+from .boat_model import (
+    BoatModel,
+    PolygonEdges,
+    SpeedCap,
+    offset_m,
+    point_in_polygon,
+    ray_to_circle_m,
+)
 from .boat_modes import _AUTOPILOT_MODES
 
 _FENCE_VERTEX = (mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
@@ -72,6 +79,8 @@ class _FenceBehaviour:
     _fence_recovery_until: float
     _circle_backup_m: float
     _avoid_limiting: bool
+    _fence_geometry: tuple[list, tuple[list, list], PolygonEdges] | None  # (of which items, ...)
+    _edges_near: PolygonEdges  # the fence edges this tick's substeps ask (see avoidance_cap)
     _send: Callable[[mavlink.MAVLink_message], None]
     _fence_status: Callable[[], mavlink.MAVLink_message | None]
     _mode_allowed: Callable[[str], bool]
@@ -94,6 +103,18 @@ class _FenceBehaviour:
     @property
     def fence_polygons(self) -> tuple[list[list[tuple[float, float]]], list[list[tuple]]]:
         """(inclusion, exclusion) polygons from the uploaded fence items."""
+        return self._fence_shapes()[0]
+
+    def _fence_shapes(self) -> tuple[tuple[list, list], PolygonEdges]:
+        """The polygons and all their edges, read again only after a new fence upload (an
+        upload stores a new list of items)."""
+        items = self.items[mavlink.MAV_MISSION_TYPE_FENCE]
+        if self._fence_geometry is None or self._fence_geometry[0] is not items:
+            polygons = self._polygons_of_items()
+            self._fence_geometry = (items, polygons, PolygonEdges(polygons[0] + polygons[1]))
+        return self._fence_geometry[1], self._fence_geometry[2]
+
+    def _polygons_of_items(self) -> tuple[list[list[tuple[float, float]]], list[list[tuple]]]:
         inclusions: list[list[tuple[float, float]]] = []
         exclusions: list[list[tuple[float, float]]] = []
         run: list[tuple[float, float]] = []
@@ -235,6 +256,16 @@ class _FenceBehaviour:
         return (int(self.parameters["AVOID_ENABLE"]) & 1 and self.mode in _AUTOPILOT_MODES
                 and self.gps_fix and bool(self._fence_effective() & (FENCE_CIRCLE | FENCE_POLYGON)))
 
+    def avoidance_cap_for(self, dt: float) -> SpeedCap:
+        """The avoidance cap for the next ``dt`` seconds. Its substeps ask only the polygon
+        edges the boat can come within reach of in that time: from farther ones the cap
+        would be above the cruise speed (gain x room > cruise), so they cannot slow it."""
+        speed = max(self.model.speed_m_s, self.model.cruise_speed_m_s)
+        reach = (self.model.cruise_speed_m_s / _AVOID_GAIN_PER_S + abs(self.parameters["FENCE_MARGIN"])
+                 + speed * dt + 1.0)
+        self._edges_near = self._fence_shapes()[1].near(*self.position, reach)
+        return self._avoidance_cap
+
     def _avoidance_cap(self, lat: float, lon: float, heading_deg: float) -> float:
         """AC_Avoid for the fence, as SITL shows it: the speed falls with the distance left to
         the fence less FENCE_MARGIN, so the boat stops that margin short of it."""
@@ -260,6 +291,4 @@ class _FenceBehaviour:
         return cap
 
     def _polygon_room(self, lat: float, lon: float, heading_deg: float) -> float:
-        inclusions, exclusions = self.fence_polygons
-        rooms = [ray_to_polygon_m(lat, lon, heading_deg, p) for p in inclusions + exclusions]
-        return min(rooms, default=math.inf)
+        return self._edges_near.ray_m(lat, lon, heading_deg)

@@ -17,7 +17,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from bridge.geo import moved, offset_m
+from bridge.geo import EARTH_RADIUS_M, moved, offset_m
 
 _MAX_SUBSTEP_S = 0.1  # long steps (high speed-up) are split so turning stays smooth
 _GLIDE_STOP_M_S = 0.01  # below this a gliding boat is at rest
@@ -67,20 +67,53 @@ def ray_to_polygon_m(lat: float, lon: float, heading_deg: float,
                      polygon: Sequence[tuple[float, float]]) -> float:
     """Metres along ``heading_deg`` from (lat, lon) to the first edge of ``polygon`` it
     crosses (inf when it crosses none)."""
-    h = math.radians(heading_deg)
-    un, ue = math.cos(h), math.sin(h)
-    points = [offset_m(lat, lon, *vertex) for vertex in polygon]
-    nearest = math.inf
-    for (n1, e1), (n2, e2) in zip(points, points[1:] + points[:1], strict=True):
-        dn, de = n2 - n1, e2 - e1
-        denominator = un * de - ue * dn
-        if abs(denominator) < 1e-12:
-            continue  # parallel to the edge
-        t = (n1 * de - e1 * dn) / denominator  # along the ray
-        s = (n1 * ue - e1 * un) / denominator  # along the edge, 0..1 inside it
-        if t >= 0 and 0 <= s <= 1:
-            nearest = min(nearest, t)
-    return nearest
+    return PolygonEdges([polygon]).ray_m(lat, lon, heading_deg)
+
+
+Edge = tuple[float, float, float, float]
+"""(lat1, lon1, lat2, lon2) of one polygon edge."""
+
+
+class PolygonEdges:
+    """The edges of several polygons, asked where a ray first crosses one of them.
+
+    Fence avoidance asks at every physics substep (40 per boat per tick at a 200x speed-up,
+    dozens of edges in a port): :meth:`near` keeps, once per tick, only the edges the boat
+    can come within a given distance of, and the substeps ask those."""
+
+    def __init__(self, polygons: Sequence[Sequence[tuple[float, float]]] = (),
+                 edges: Sequence[Edge] | None = None) -> None:
+        if edges is None:
+            edges = [(*a, *b) for polygon in polygons
+                     for a, b in zip(polygon, [*polygon[1:], *polygon[:1]], strict=True)]
+        self.edges: tuple[Edge, ...] = tuple(edges)
+
+    def near(self, lat: float, lon: float, reach_m: float) -> PolygonEdges:
+        """The edges whose bounding box, widened by ``reach_m``, holds (lat, lon): every
+        edge within ``reach_m`` of it is kept (the others are farther)."""
+        dlat = math.degrees(reach_m / EARTH_RADIUS_M)
+        dlon = dlat / max(math.cos(math.radians(lat)), 1e-9)
+        return PolygonEdges(edges=[e for e in self.edges
+                                   if min(e[0], e[2]) - dlat <= lat <= max(e[0], e[2]) + dlat
+                                   and min(e[1], e[3]) - dlon <= lon <= max(e[1], e[3]) + dlon])
+
+    def ray_m(self, lat: float, lon: float, heading_deg: float) -> float:
+        """Metres along ``heading_deg`` from (lat, lon) to the first edge crossed (inf: none)."""
+        h = math.radians(heading_deg)
+        un, ue = math.cos(h), math.sin(h)
+        nearest = math.inf
+        for lat1, lon1, lat2, lon2 in self.edges:
+            n1, e1 = offset_m(lat, lon, lat1, lon1)
+            n2, e2 = offset_m(lat, lon, lat2, lon2)
+            dn, de = n2 - n1, e2 - e1
+            denominator = un * de - ue * dn
+            if abs(denominator) < 1e-12:
+                continue  # parallel to the edge
+            t = (n1 * de - e1 * dn) / denominator  # along the ray
+            s = (n1 * ue - e1 * un) / denominator  # along the edge, 0..1 inside it
+            if t >= 0 and 0 <= s <= 1:
+                nearest = min(nearest, t)
+        return nearest
 
 
 class BoatModel:
