@@ -246,9 +246,10 @@ def move_hints(state: FleetState, distances: tuple[str, ...] = ("trash",)) -> np
     distance = np.stack(measured, axis=1).astype(np.float32, copy=False)
     distance = distance.reshape(n_envs, len(distances), n_agents, 9)  # (E, K, N, 9)
     here = distance[..., :1]
-    hints = (distance - here) * np.float32(0.5)
-    hints[..., :1] = np.minimum(here, DISTANCE_SCALE) / DISTANCE_SCALE
     # a sailing distance that cannot be reached (inf - inf, inf - d): as if there were nothing
+    with np.errstate(invalid="ignore"):
+        hints = (distance - here) * np.float32(0.5)
+    hints[..., :1] = np.minimum(here, DISTANCE_SCALE) / DISTANCE_SCALE
     hints[~np.isfinite(hints)] = 0.0
     return hints.transpose(0, 2, 1, 3).reshape(n_envs, n_agents, 9 * len(distances))
 
