@@ -50,7 +50,7 @@ StateExtras = Callable[[], dict[str, Any]]
 # Modes the planner takes a boat back from (GUIDED again after a link loss); never RTL,
 # MANUAL or AUTO, which mean a failsafe or a person has the boat.
 REJOIN_MODES = ("GUIDED", "HOLD", "LOITER")
-MIN_READY_WALL_S = 10.0  # wall seconds a boat gets to become ready and arm, whatever the speed-up
+MIN_READY_WALL_S = 30.0  # wall seconds a boat gets to become ready and arm, whatever the speed-up
 
 
 @dataclass
