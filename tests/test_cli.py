@@ -174,6 +174,19 @@ def test_sim_then_replay(tmp_path, capsys) -> None:
     assert (tmp_path / "r.png").is_file() and "test-pond: 4 steps" in capsys.readouterr().out
 
 
+def test_sim_flies_the_policy_given_on_the_command_line(tmp_path, capsys) -> None:
+    out = tmp_path / "mission"
+    argv = ["sim", "--site", str(POND), "--steps", "2", "--speedup", "100", "--out", str(out),
+            "--no-progress", "--policy", "random_walker"]
+    assert cli.main(argv) == 0
+    assert json.loads((out / "report.json").read_text())["policy"] == "random_walker"
+    capsys.readouterr()
+    assert cli.main(["sim", "--site", str(POND), "--policy", "boat=greedy"]) == 2
+    assert "expected a team (scout or cleaner)" in capsys.readouterr().err
+    assert cli.main(["sim", "--site", str(POND), "--policy", "cleaner=dddql:nope"]) == 2
+    assert "--policy cleaner=dddql:nope: expected 'dddql:' and a shipped" in capsys.readouterr().err
+
+
 def test_sim_and_replay_errors_are_one_line(tmp_path, capsys) -> None:
     bad = tmp_path / "site.yaml"
     bad.write_text("name: x\ncell_size_m: -3\n")

@@ -43,6 +43,34 @@ def _service_arguments(parser: argparse.ArgumentParser) -> None:
                         help="continue the mission saved in RUN_FOLDER (its state.npz and log)")
     parser.add_argument("--log-level", default="WARNING", choices=LOG_LEVELS,
                         help="console log level (WARNING); the run folder's planner.log gets INFO")
+    parser.add_argument("--policy", action="append", default=[], metavar="[TEAM=]REF",
+                        help="fly this policy instead of the site's: REF for both teams, or "
+                             "scout=REF / cleaner=REF for one (repeatable); REF is a registered "
+                             "name (greedy), dddql:NAME or a checkpoint path")
+
+
+def _with_policy(site: Any, specs: list[str]) -> Any:
+    """The site with its teams' policies replaced by --policy (unchanged without one)."""
+    if not specs:
+        return site
+    import dataclasses
+
+    from policies.registry import parse_policy_ref
+    from sim.team import TEAM_LABELS
+
+    policy = dict(site.policy)
+    for spec in specs:
+        team, _, ref = spec.rpartition("=") if "=" in spec else ("", "", spec)
+        if team and team not in TEAM_LABELS:
+            raise CliError(f"--policy {spec}: expected a team ({' or '.join(TEAM_LABELS)}) "
+                           "before '=', or no team for both")
+        try:
+            parsed = parse_policy_ref(ref)
+        except ValueError as exc:
+            raise CliError(f"--policy {spec}: {exc}") from None
+        for label in [team] if team else TEAM_LABELS:
+            policy[label] = parsed
+    return dataclasses.replace(site, policy=policy)
 
 
 def _sim_arguments(parser: argparse.ArgumentParser) -> None:
@@ -118,7 +146,7 @@ def _run_service(args: argparse.Namespace, out: Path, coro: Any) -> Any:
 def _run_sim(args: argparse.Namespace) -> int:
     from planner.simulate import SimOptions, simulate
 
-    site = _site_or_default(_resumed_site_path(args))
+    site = _with_policy(_site_or_default(_resumed_site_path(args)), args.policy)
     if args.speedup <= 0 or (args.steps is not None and args.steps < 1):
         raise CliError("--speedup must be > 0 and --steps >= 1")
     ardurover = _ardurover(args)
@@ -240,7 +268,7 @@ def _run_real(args: argparse.Namespace) -> int:
     site_path = _resumed_site_path(args)
     if site_path is None:
         raise CliError("--site is required (or --resume RUN_FOLDER)")
-    site = _site_or_default(site_path)
+    site = _with_policy(_site_or_default(site_path), args.policy)
     out = _mission_out(args, site)
     _check_resume_folder(args, out)
     print(f"mission on {site.name} with real vehicles: {', '.join(site.vehicle_ids)}; log {out}")
