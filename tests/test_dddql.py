@@ -425,6 +425,32 @@ def test_learning_rate_decays_linearly_after_its_start_and_reaches_the_end_value
         TrainConfig(map="room", lr_decay_start=1.0)
 
 
+class _RunsCode:
+    """A pickle that runs code when loaded: what a hostile run folder could hold."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def test_resume_refuses_a_train_state_that_would_run_code_and_names_a_damaged_one(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    marker = tmp_path / "code-ran"
+    torch.save({"config": {}, "progress": {}, "rng": {}, "teams": _RunsCode(marker)},
+               out / "train_state.pt")
+    cfg = TrainConfig(map="room", out=str(out), n_envs=2, budget_seconds=1, save_replay=False,
+                      world=ROOM_WORLD)
+    with pytest.raises(ValueError, match=r"cannot resume from .*train_state\.pt: not a training state"):
+        Trainer(room_grid(), cfg, log=lambda _line: None).run(resume=True)
+    assert not marker.exists()
+    (out / "train_state.pt").write_bytes(b"\x80\x02 half a file")
+    with pytest.raises(ValueError, match=r"cannot resume from .*train_state\.pt"):
+        Trainer(room_grid(), cfg, log=lambda _line: None).run(resume=True)
+
+
 def test_resume_with_another_validation_protocol_rescores_the_kept_best(tmp_path):
     """A run resumed with more validation episodes scores its best.pt again under the new
     protocol (no comparing 32-episode and 100-episode means), and its old log gains the new

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import json
+import pickle
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -150,6 +151,21 @@ def double_dqn_target(
     """r + gamma * (1 - done) * Q_target(s', argmax_valid Q_online(s', .))."""
     best = masked_argmax(next_q_online, next_valid)
     return reward + gamma * (1.0 - done.float()) * next_q_target.gather(1, best[:, None])[:, 0]
+
+
+def _read_train_state(path: Path) -> dict:
+    """A run's ``train_state.pt``, tensors and plain values only: a run folder from elsewhere
+    cannot run code here (``weights_only``), and a damaged file is a ValueError naming it."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as exc:
+        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"cannot resume from {path}: not a training state saved by "
+                         f"'trashfleet train' ({first_line})") from None
+    if not isinstance(state, dict) or not {"config", "progress", "rng", "teams"} <= set(state):
+        raise ValueError(f"cannot resume from {path}: not a training state saved by "
+                         "'trashfleet train' (expected config, progress, rng and teams)")
+    return state
 
 
 class Trainer:
@@ -406,7 +422,7 @@ class Trainer:
         path = self.out / "train_state.pt"
         if not path.is_file():
             return False
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        state = _read_train_state(path)
         saved_set = state["config"].get("scalar_set", "base")
         if saved_set != self.cfg.scalar_set:
             raise ValueError(f"{path} was trained with scalar set '{saved_set}', not "
