@@ -6,6 +6,7 @@ computed once per grid so that the batched env only gathers from it in the hot p
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -327,25 +328,44 @@ def load_grid(path: str | Path, name: str | None = None) -> Grid:
     if not path.is_file():
         raise MapError(f"map file {path} does not exist (expected a 0/1 CSV, 1 = water)")
     try:
-        raw = np.loadtxt(path, delimiter=",", ndmin=2)
+        with warnings.catch_warnings():  # an empty file is our error below, not a warning
+            warnings.simplefilter("ignore", UserWarning)
+            raw = np.loadtxt(path, delimiter=",", ndmin=2)
     except ValueError as exc:
         raise MapError(f"map file {path} is not a comma-separated grid of 0/1: {exc}") from None
+    if raw.size == 0:
+        raise MapError(f"map file {path} is empty (expected rows of comma-separated 0/1)")
     bad = ~np.isin(raw, (0, 1))
     if bad.any():
         r, c = np.argwhere(bad)[0]
-        raise MapError(
-            f"map file {path}: cell (row {r}, col {c}) is {raw[r, c]!r}; expected 0 (land) or 1 (water)"
-        )
-    deploy = np.zeros((0, 2), np.int64)
-    sidecar = path.with_suffix(".yaml")
-    label = name or path.stem
-    if sidecar.is_file():
-        import yaml
-
-        meta = yaml.safe_load(sidecar.read_text()) or {}
-        label = name or str(meta.get("name", label))
-        deploy = np.asarray(meta.get("deploy", deploy), dtype=np.int64).reshape(-1, 2)
+        raise MapError(f"map file {path}: cell (row {r}, col {c}) is {float(raw[r, c]):g}; "
+                       "expected 0 (land) or 1 (water)")
+    sidecar_name, deploy = _read_sidecar(path.with_suffix(".yaml"))
+    label = name or sidecar_name or path.stem
     return Grid(mask=raw.astype(bool), name=label, deploy_cells=deploy)
+
+
+def _read_sidecar(sidecar: Path) -> tuple[str | None, np.ndarray]:
+    """(name or None, deployment cells) from a map's YAML sidecar, if there is one."""
+    deploy = np.zeros((0, 2), np.int64)
+    if not sidecar.is_file():
+        return None, deploy
+    import yaml
+
+    try:
+        meta = yaml.safe_load(sidecar.read_text()) or {}
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        reason = " ".join(str(exc).split())  # yaml's message spans lines: keep the error one
+        raise MapError(f"map sidecar {sidecar} is not readable YAML: {reason}") from None
+    if not isinstance(meta, dict):
+        raise MapError(f"map sidecar {sidecar}: expected a mapping (name, deploy), "
+                       f"got {type(meta).__name__}")
+    try:
+        deploy = np.asarray(meta.get("deploy", deploy), dtype=np.int64).reshape(-1, 2)
+    except (TypeError, ValueError, OverflowError):
+        raise MapError(f"map sidecar {sidecar}: deploy must be a list of [row, col] cells, "
+                       f"got {meta.get('deploy')!r:.80}") from None
+    return (str(meta["name"]) if "name" in meta else None), deploy
 
 
 def save_grid(grid: Grid, path: str | Path, **meta: object) -> Path:

@@ -57,7 +57,21 @@ def test_bad_map_content_and_unknown_policy(tiny_map, tmp_path, capsys) -> None:
     bad = tmp_path / "bad.csv"
     bad.write_text("1,1,1\n1,7,1\n")
     assert cli.main(["eval", "--map", str(bad), "--policy", "random"]) == 2
-    assert "expected 0 (land) or 1 (water)" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "cell (row 1, col 1) is 7; expected 0 (land) or 1 (water)" in err
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    assert cli.main(["eval", "--map", str(empty), "--policy", "random"]) == 2
+    assert "empty.csv is empty (expected rows" in capsys.readouterr().err
+    sidecar_map = tmp_path / "side.csv"
+    sidecar_map.write_text("1,1\n1,1\n")
+    for sidecar, expected in (("deploy: [[a, b]]\n", "deploy must be a list of [row, col]"),
+                              (": : :\n  - [", "side.yaml is not readable YAML"),
+                              ("- just a list\n", "expected a mapping (name, deploy)")):
+        (tmp_path / "side.yaml").write_text(sidecar)
+        assert cli.main(["eval", "--map", str(sidecar_map), "--policy", "random"]) == 2
+        err = capsys.readouterr().err
+        assert expected in err and len(err.strip().splitlines()) == 1, err
     assert cli.main(["eval", "--map", str(tiny_map), "--policy", "nope"]) == 2
     err = capsys.readouterr().err
     assert "unknown policy 'nope'" in err and "random" in err
