@@ -14,7 +14,11 @@ Sources:
 * :func:`planner.view_replay.replay_messages`: a logged mission, played by the page.
 
 It listens on 127.0.0.1 unless told otherwise (:func:`check_host`): the view shows every
-boat's position, and it has no login of its own.
+boat's position, and it has no login of its own. For the same reason it answers only requests
+addressed to it (a loopback ``Host`` unless remote viewing is allowed: no DNS rebinding) and,
+from a browser, only its own page (an ``Origin`` other than the ``Host`` is refused: a web
+page elsewhere cannot read the fleet through the operator's browser, which lets any site open
+a websocket to 127.0.0.1).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from aiohttp import WSMsgType, web
 
@@ -47,15 +52,29 @@ class ViewError(ValueError):
 
 def check_host(host: str, allow_remote: bool) -> None:
     """Refuse to listen beyond this machine unless ``allow_remote``."""
-    if allow_remote or host == "localhost":
-        return
-    try:
-        loopback = ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        loopback = False
-    if not loopback:
+    if not allow_remote and not _is_loopback_name(host):
         raise ViewError(f"--host {host} is not a loopback address: the view has no login and "
                         "shows every boat's position; use --allow-remote to serve it anyway")
+
+
+def request_refusal(host_header: str, origin: str | None, allow_remote: bool) -> str | None:
+    """Why a request with these ``Host`` and ``Origin`` headers is refused (None: served)."""
+    host = urlsplit(f"//{host_header}").hostname or ""
+    if not allow_remote and not _is_loopback_name(host):
+        return (f"Host {host_header!r} is not this machine (the view answers to 127.0.0.1 or "
+                "localhost)")
+    if origin is not None and urlsplit(origin).netloc.lower() != host_header.lower():
+        return f"Origin {origin!r} is not the view's own page (http://{host_header})"
+    return None
+
+
+def _is_loopback_name(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 @dataclass
@@ -118,7 +137,7 @@ class ViewServer:
         return f"http://{host}:{self.port}/"
 
     def app(self) -> web.Application:
-        app = web.Application()
+        app = web.Application(middlewares=[self._only_for_us])
         app.router.add_get("/", self._index)
         app.router.add_get("/app.js", self._script)
         app.router.add_get("/ws", self._websocket)
@@ -163,6 +182,15 @@ class ViewServer:
                 msg = {**msg, "tiles": {**msg["tiles"], "zooms": self._zooms}}
             out.append(msg)
         return out
+
+    @web.middleware
+    async def _only_for_us(self, request: web.Request, handler: Callable) -> web.StreamResponse:
+        refusal = request_refusal(request.headers.get("Host", ""), request.headers.get("Origin"),
+                                  self.options.allow_remote)
+        if refusal is not None:
+            log.warning("view: refused %s %s: %s", request.method, request.path, refusal)
+            raise web.HTTPForbidden(text=f"{refusal}\n")
+        return await handler(request)
 
     async def _index(self, _request: web.Request) -> web.StreamResponse:
         return web.FileResponse(STATIC_DIR / "index.html")

@@ -36,7 +36,13 @@ from planner.mission_log import MissionLog  # noqa: E402
 from planner.simulate import SimOptions, free_port, simulate  # noqa: E402
 from planner.site import load_site  # noqa: E402
 from planner.view_replay import replay_messages  # noqa: E402
-from planner.view_server import ViewError, ViewOptions, check_host, live_view  # noqa: E402
+from planner.view_server import (  # noqa: E402
+    ViewError,
+    ViewOptions,
+    ViewServer,
+    check_host,
+    live_view,
+)
 from planner.view_state import Projector  # noqa: E402
 
 POND = Path(__file__).parent / "fixtures_site" / "mission_pond.yaml"
@@ -165,6 +171,32 @@ async def test_a_late_page_gets_the_latest_state_at_once_and_then_each_change(po
                 assert boat["heading"] == pytest.approx(0.0, abs=2.0)  # northwards
                 lost = [a for a in got["alerts"]["alerts"] if a["kind"] == "lost"]
                 assert [a["vehicle"] for a in lost] == ["cleaner-1"]
+
+
+async def test_only_the_views_own_page_on_this_machine_is_answered():
+    """A web page elsewhere cannot read the fleet through the operator's browser (cross-site
+    websocket or fetch: Origin) nor by rebinding its name to 127.0.0.1 (Host)."""
+    server = ViewServer(ViewOptions(port=0), snapshot=lambda: [{"type": "setup", "mode": "live"}])
+    await server.start()
+    try:
+        own = f"127.0.0.1:{server.port}"
+        async with aiohttp.ClientSession() as http:
+            async with http.get(server.url) as page:
+                assert page.status == 200
+            async with http.get(f"{server.url}state", headers={"Origin": f"http://{own}"}) as ok:
+                assert ok.status == 200 and (await ok.json())[0]["type"] == "setup"
+            async with http.ws_connect(f"{server.url}ws", headers={"Origin": f"http://{own}"}) as ws:
+                assert json.loads((await ws.receive(timeout=5)).data)["type"] == "setup"
+            for headers in ({"Origin": "http://evil.example"}, {"Origin": "null"},
+                            {"Host": f"evil.example:{server.port}"}):
+                async with http.get(f"{server.url}state", headers=headers) as refused:
+                    assert refused.status == 403, headers
+                    assert "is not" in await refused.text()
+                with pytest.raises(aiohttp.WSServerHandshakeError) as handshake:
+                    await http.ws_connect(f"{server.url}ws", headers=headers)
+                assert handshake.value.status == 403
+    finally:
+        await server.stop()
 
 
 def test_alerts_follow_the_fleet_state():
