@@ -32,6 +32,7 @@ import math
 import os
 import re
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 from sim.grid import (
     DISC_BUILD_SCRATCH_PER_ENTRY,
@@ -44,6 +45,9 @@ from sim.grid import (
 )
 from sim.moves import MoveTables
 from sim.water_paths import water_path_table_bytes
+
+if TYPE_CHECKING:
+    from sim import Grid, WorldConfig
 
 GIB = 1024**3
 DEFAULT_MEMORY_LIMIT = 2 * GIB
@@ -258,3 +262,50 @@ def largest_camera_radius(measures: SiteMeasures, cell_size_m: float, limit: int
         if estimate_memory(capped, cell_size_m).peak_bytes <= limit:
             return cap
     return None
+
+
+def map_memory(grid: Grid, world: WorldConfig, n_envs: int = 1) -> MemoryEstimate:
+    """What evaluating or training on a CSV map takes with ``n_envs`` episodes stepped
+    together: the site estimate at one metre per cell (the tables are the same), its
+    per-episode parts (belief, policy features) counted once per episode. DDDQL features are
+    counted; the sailing-distance table is not (whether one is built depends on the policy)."""
+    from scipy.ndimage import binary_dilation, distance_transform_edt
+
+    mask = grid.mask
+    h, w = mask.shape
+    land = ~mask
+    shore_cells = int((land & binary_dilation(mask)).sum())
+    inland = float(distance_transform_edt(land).max()) if land.any() else 0.0
+    measures = SiteMeasures(
+        bounds_utm=(0.0, 0.0, float(w), float(h)), water_m2=float(mask.sum()),
+        shore_m=float(shore_cells), inland_m=inland,
+        camera_radius_m=(world.scout_radius,) * world.n_scouts
+        + (world.cleaner_radius,) * world.n_cleaners,
+        cells_per_step=(world.scout_speed,) * world.n_scouts
+        + (world.cleaner_speed,) * world.n_cleaners,
+        dddql=True)
+    estimate = estimate_memory(measures, 1.0)
+    parts = {k: v * (n_envs if k in PER_EPISODE_PARTS else 1) for k, v in estimate.parts.items()}
+    details = {**estimate.details, **{k: f"x {n_envs} episodes" for k in PER_EPISODE_PARTS}}
+    return replace(estimate, parts=parts, details=details)
+
+
+PER_EPISODE_PARTS = ("belief", "policy features")
+
+
+def map_memory_problem(grid: Grid, world: WorldConfig, n_envs: int,
+                       limit: int | None = None) -> str | None:
+    """Why ``grid`` is too big to run ``n_envs`` episodes at once within the memory limit
+    (:func:`memory_limit`), or None when it fits: checked before any table is built, so a
+    huge map is an error instead of the machine running out of memory."""
+    limit = memory_limit() if limit is None else limit
+    estimate = map_memory(grid, world, n_envs)
+    if not limit or estimate.peak_bytes <= limit:
+        return None
+    part = estimate.largest()
+    size = estimate.parts[part] + estimate.scratch.get(part, 0)
+    h, w = estimate.shape
+    return (f"map {grid.name!r} ({h:,} x {w:,} cells, {n_envs} episodes at once) needs about "
+            f"{format_bytes(estimate.peak_bytes)} ({part}: {format_bytes(size)}), over the "
+            f"{format_bytes(limit)} limit (${MEMORY_LIMIT_ENV}): use a smaller map, fewer "
+            "episodes at once, or raise the limit")

@@ -53,6 +53,25 @@ def test_bad_map_path_is_a_one_line_error(tmp_path, capsys) -> None:
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
+def test_a_map_too_big_for_memory_is_refused_before_any_table_is_built(tmp_path, capsys,
+                                                                        monkeypatch) -> None:
+    big = tmp_path / "big.csv"
+    big.write_text("\n".join([",".join(["1"] * 300)] * 300) + "\n")
+    monkeypatch.setenv("TRASHFLEET_SITE_MEMORY_LIMIT", "20MiB")
+    assert cli.main(["eval", "--map", str(big), "--policy", "random", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "map 'big' (300 x 300 cells, 100 episodes at once) needs about" in err
+    assert "over the 20.0 MiB limit ($TRASHFLEET_SITE_MEMORY_LIMIT)" in err and "(--batch)" in err
+    assert cli.main(["train", "--map", str(big), "--out", str(tmp_path / "run"),
+                     "--budget", "5s"]) == 2
+    assert "32 episodes at once" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+    monkeypatch.setenv("TRASHFLEET_SITE_MEMORY_LIMIT", "4GiB")  # the same map fits a higher limit
+    assert cli.main(["eval", "--map", str(big), "--policy", "random", "--episodes", "1",
+                     "--no-progress", "--out", str(tmp_path / "r.json"), "--set",
+                     "episode_length=2"]) == 0
+
+
 def test_bad_map_content_and_unknown_policy(tiny_map, tmp_path, capsys) -> None:
     bad = tmp_path / "bad.csv"
     bad.write_text("1,1,1\n1,7,1\n")

@@ -80,6 +80,11 @@ def _check_eval_inputs(args: argparse.Namespace, grid: Any, config: Any) -> None
         raise CliError(f"--batch must be a positive number of episodes, got {args.batch}")
     if args.unbatched_timing < 0:
         raise CliError(f"--unbatched-timing must be >= 0, got {args.unbatched_timing}")
+    from planner.site_memory import map_memory_problem
+
+    too_big = map_memory_problem(grid, config, n_envs=min(args.batch or args.episodes, args.episodes))
+    if too_big is not None:
+        raise CliError(f"{too_big} (--batch)")
     try:
         evaluation_seeds(args.seed, args.episodes)
         CleanupEnv(grid, config, n_envs=1, with_rewards=False)  # fleet fits the deployment zone

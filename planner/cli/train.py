@@ -44,6 +44,7 @@ def _run_train(args: argparse.Namespace) -> int:
     cfg = config_from_arguments(TrainConfig, args, world={**site_world, **changed}, map=spec)
     if args.resume and not (Path(args.out) / "train_state.pt").is_file():
         raise CliError(f"--resume: no train_state.pt in {args.out}")
+    _check_memory(maps, cfg)
     try:
         trainer = trainer_for(maps, cfg, log=lambda line: print(line, flush=True))
         trainer.run(resume=args.resume)
@@ -54,6 +55,23 @@ def _run_train(args: argparse.Namespace) -> int:
             raise
         raise CliError("--ray needs Ray: pip install -e '.[distributed]'") from None
     return 0
+
+
+def _check_memory(maps: list[Any], cfg: Any) -> None:
+    """Refuse a map too big for --envs episodes (with the largest fleet sampled) before any
+    table is built."""
+    from planner.site_memory import map_memory_problem
+    from policies.dddql.curriculum import FleetSizes
+    from sim import WorldConfig
+
+    world = WorldConfig(**cfg.world)
+    if cfg.fleet_sizes:
+        sizes = FleetSizes.parse(cfg.fleet_sizes)
+        world = world.model_copy(update={"n_scouts": sizes.scouts[1], "n_cleaners": sizes.cleaners[1]})
+    for grid in maps:
+        too_big = map_memory_problem(grid, world, n_envs=cfg.n_envs)
+        if too_big is not None:
+            raise CliError(f"{too_big} (--envs)")
 
 
 def _map_spec(args: argparse.Namespace) -> str:
