@@ -5,6 +5,11 @@ boat is fused into the shared belief (the same model/coverage/trail code as the 
 the team policies choose one allowed move per boat through the shared conflict masking, and
 the target nodes become lat/lon waypoints. A target outside the water area is never handed
 out (the boat holds instead), and lost boats neither move nor block a node.
+
+A move the boat was sent on but could not sail (at the next step it is still on the node it
+left: a pontoon's corner or the fence margin in the way, which the grid does not know) is not
+offered to that boat again: otherwise the policy, seeing the same state, sends it on the same
+move every step and the fleet waits for it at every step's timeout.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ class StepPlan:
     accepted: int
     rejected: Counter = field(default_factory=Counter)
     refused_targets: list[int] = field(default_factory=list)
+    blocked: list[tuple[int, int, int]] = field(default_factory=list)  # (agent, cell, target)
 
 
 class PlannerCore:
@@ -49,6 +55,11 @@ class PlannerCore:
         self.moves = MoveTables(self.grid, self.fleet)
         self.belief = SharedBelief(self.grid, self.fleet, 1)
         self.step = 0
+        self._sent: tuple[StepPlan, np.ndarray] | None = None  # the last plan and who got it
+
+    def note_sent(self, plan: StepPlan, sent: np.ndarray) -> None:
+        """Which boats took ``plan``'s waypoints (the next :meth:`plan` checks they moved)."""
+        self._sent = (plan, np.asarray(sent, bool).copy())
 
     def snap(self, latlon: np.ndarray) -> np.ndarray:
         """(N, 2) lat/lon -> (N,) flat water cells (off-grid or over land: the nearest water)."""
@@ -89,6 +100,7 @@ class PlannerCore:
             frames: agent index -> the detections of that boat's latest camera frame.
         """
         cells = self.snap(latlon)
+        blocked = self._block_unsailed_moves(cells, present)
         items, accepted, rejected = self.item_cells(frames)
         self._fuse(cells, present, items)
         state = FleetState(self.grid, self.fleet, self.moves, cells[None], self.belief,
@@ -97,9 +109,22 @@ class PlannerCore:
         targets = apply_moves(self.moves, cells[None], actions[None])[0]
         target_latlon, refused = self._waypoints(targets, cells)
         plan = StepPlan(self.step, cells, present.copy(), actions, targets, target_latlon,
-                        accepted, rejected, refused)
+                        accepted, rejected, refused, blocked)
         self.step += 1
         return plan
+
+    def _block_unsailed_moves(self, cells: np.ndarray, present: np.ndarray) -> list[tuple[int, int, int]]:
+        """Block each move a boat took last step and ended on the node it left."""
+        if self._sent is None:
+            return []
+        last, sent = self._sent
+        self._sent = None
+        stuck = sent & present & last.present & (last.targets != last.cells) & (cells == last.cells)
+        blocked = []
+        for i in np.flatnonzero(stuck):
+            self.moves.block(int(i), int(last.cells[i]), int(last.actions[i]))
+            blocked.append((int(i), int(last.cells[i]), int(last.targets[i])))
+        return blocked
 
     def _fuse(self, cells: np.ndarray, present: np.ndarray, items: np.ndarray) -> None:
         item_cells = items[None] if items.size else np.full((1, 1), -1, np.int64)

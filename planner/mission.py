@@ -244,7 +244,9 @@ class Mission:
         self.rejected.update(plan.rejected)
         version = self.steps_done + 1  # one model version per step, across resumes too
         self.bus.publish_model(self._model_msg(plan, version))
+        self._log_blocked(plan)
         sent = await self._send_waypoints(plan)
+        self.core.note_sent(plan, sent)
         self.bus.publish_plan(self._plan_msg(plan, version))
         self.bus.publish_fleet(self._fleet_msg(plan, version))
         arrived = await self._wait_arrival(plan, sent)
@@ -254,6 +256,13 @@ class Mission:
         if self.on_step is not None:
             self.on_step(plan)
         return plan
+
+    def _log_blocked(self, plan: StepPlan) -> None:
+        w = self.core.grid.shape[1]
+        for agent, cell, target in plan.blocked:
+            log.warning("boat %s could not sail from node %s to %s (still there a step later): "
+                        "that move is not offered to it again", self.site.vehicles[agent].id,
+                        divmod(cell, w), divmod(target, w))
 
     def edge_counts(self) -> dict[str, Any]:
         """What the links refused or dropped so far: MAVLink (bridge) and Zenoh (bus)."""

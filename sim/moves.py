@@ -48,6 +48,16 @@ class MoveTables:
         # (N, n_cells, 8): every agent's table, for the whole fleet's targets in one gather
         self._stacked = np.stack(self.per_agent)
         self._agent_index = np.arange(fleet.n)[None, :]
+        self._own_table = [False] * fleet.n  # per_agent[i] is still the grid's shared table
+
+    def block(self, agent: int, cell: int, action: int) -> None:
+        """Make one move of one agent invalid from now on (a move the real boat could not
+        sail). The grid's tables are shared, so the agent's table is copied first."""
+        if not self._own_table[agent]:
+            self.per_agent[agent] = self.per_agent[agent].copy()
+            self._own_table[agent] = True
+        self.per_agent[agent][cell, action] = -1
+        self._stacked[agent, cell, action] = -1
 
     @staticmethod
     def stacked_bytes(n_cells: int, n_agents: int) -> int:

@@ -382,3 +382,42 @@ async def test_a_start_that_fails_half_way_leaves_no_boat_armed_in_manual(pond, 
     assert not boats[0].armed  # LOITER needs a position it has not got: disarmed instead
     assert not any(b.armed and b.mode == "MANUAL" for b in boats)
     assert read_log(tmp_path / "mission.jsonl").end["reason"].startswith("error: ")
+
+
+def test_a_move_a_boat_could_not_sail_is_not_offered_to_it_again(pond) -> None:
+    """A boat sent on a move that is still on the node it left a step later (a pontoon's
+    corner in the way) gets another move; the boats that moved keep every move."""
+    import numpy as np
+
+    from planner.core import PlannerCore
+    from policies.greedy import GreedyPolicy
+
+    core = PlannerCore(pond, GreedyPolicy(seed=0))
+    w = core.grid.shape[1]
+    start = np.array([pond.geo.cell_to_latlon(*divmod(int(c), w))
+                      for c in core.snap(_deploy_latlon(pond))], float)
+    present = np.ones(len(pond.vehicles), bool)
+    first = core.plan(start, present, {})
+    moving = np.flatnonzero(first.targets != first.cells)
+    assert len(moving) >= 2
+    stuck, free = int(moving[0]), int(moving[1])
+    core.note_sent(first, np.ones(len(pond.vehicles), bool))
+    now = start.copy()
+    now[free] = pond.geo.cell_to_latlon(*divmod(int(first.targets[free]), w))
+    second = core.plan(now, present, {})
+    assert second.blocked == [(i, int(first.cells[i]), int(first.targets[i]))
+                              for i in moving if i != free]
+    assert second.cells[stuck] == first.cells[stuck]
+    assert second.targets[stuck] != first.targets[stuck]  # offered another move
+    assert core.moves.targets(stuck, first.cells[stuck:stuck + 1])[0, first.actions[stuck]] == -1
+    assert (core.moves.targets(free, first.cells[free:free + 1]) >= 0).sum() > 1
+    # the grid's own move tables (shared with every other user of the grid) are untouched
+    assert core.grid.move_table(int(core.fleet.speed[stuck]))[first.cells[stuck], first.actions[stuck]] >= 0
+    third = core.plan(now, present, {})  # not sent: nothing more is blocked
+    assert third.blocked == []
+
+
+def _deploy_latlon(site):
+    import numpy as np
+
+    return np.array([site.geo.cell_to_latlon(int(r), int(c)) for r, c in site.deploy_cells[:len(site.vehicles)]], float)
