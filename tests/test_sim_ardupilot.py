@@ -73,10 +73,11 @@ def test_sim_flies_real_ardupilot_boats_and_resumes_where_they_stopped(tmp_path,
     for b, vehicle in enumerate(log.header["vehicles"]):
         far = max(distance_m(*tracks[0, b], *tracks[k, b]) for k in range(len(tracks)))
         assert far > 10.0, f"{vehicle['id']} stayed within {far:.1f} m"
-    # the autopilots' clocks kept (nearly) up with the mission's speed-up
+    # the autopilots ran sped up (a lost --speedup shows 1x); how close to the asked 25x they
+    # get depends on the machine's load (14-15x with a training run beside them)
     paces = re.findall(r"ArduPilot boat \d+: \d+ simulated s at ([\d.]+)x",
                        (out / "planner.log").read_text())
-    assert len(paces) == 4 and all(float(p) > 0.6 * SPEEDUP for p in paces), paces
+    assert len(paces) == 4 and all(float(p) > 0.3 * SPEEDUP for p in paces), paces
 
     # a resume on the mock boats would mix two kinds of autopilot in one log: refused
     mock = ["sim", "--site", str(POND), "--speedup", f"{SPEEDUP:g}", "--no-progress",
