@@ -590,3 +590,23 @@ def test_training_writes_tensorboard_scalars_matching_log_csv_and_a_resume_appen
                   if r[column] and r[column] != "nan"}
         scalars = {e.step: e.value for e in events.Scalars(tag)}
         assert scalars == pytest.approx(logged, rel=1e-6), tag
+
+
+def test_training_time_leaves_out_a_pause_of_the_process(monkeypatch):
+    """A run stopped for 50 min (SIGSTOP while CI needs the machine) neither spends its
+    budget nor moves its schedules on by the pause."""
+    from policies.dddql import train as train_module
+
+    now = [1000.0]
+    monkeypatch.setattr(train_module.time, "monotonic", lambda: now[0])
+    clock = train_module.TrainingClock(elapsed=60.0)
+    for _ in range(10):
+        now[0] += 0.5
+        clock.tick()
+    assert clock.elapsed == pytest.approx(65.0)
+    now[0] += 50 * 60  # stopped
+    assert clock.tick() == pytest.approx(65.0) and clock.paused_s == pytest.approx(3000.0)
+    now[0] += 0.5
+    assert clock.tick() == pytest.approx(65.5) and clock.paused_s == 0.0
+    now[0] += 300.0  # a long validation round still counts
+    assert clock.tick() == pytest.approx(365.5)

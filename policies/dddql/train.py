@@ -153,6 +153,29 @@ def double_dqn_target(
     return reward + gamma * (1.0 - done.float()) * next_q_target.gather(1, best[:, None])[:, 0]
 
 
+class TrainingClock:
+    """Training time: wall time, less any gap between two rounds of the loop longer than
+    :data:`PAUSE_S` (the process was stopped, e.g. SIGSTOP while a machine is needed, or the
+    laptop slept). Without it the budget, and the exploration and learning-rate schedules that
+    follow it, jump ahead by the whole pause."""
+
+    PAUSE_S = 600.0  # a round (a batched step, its updates, maybe a validation) takes far less
+
+    def __init__(self, elapsed: float = 0.0) -> None:
+        self.elapsed = elapsed
+        self.paused_s = 0.0  # the gap the last tick left out (0: none)
+        self._last = time.monotonic()
+
+    def tick(self) -> float:
+        """The training seconds so far."""
+        now = time.monotonic()
+        gap, self._last = now - self._last, now
+        self.paused_s = gap if gap > self.PAUSE_S else 0.0
+        if not self.paused_s:
+            self.elapsed += gap
+        return self.elapsed
+
+
 def _read_train_state(path: Path) -> dict:
     """A run's ``train_state.pt``, tensors and plain values only: a run folder from elsewhere
     cannot run code here (``weights_only``), and a damaged file is a ValueError naming it."""
@@ -507,12 +530,16 @@ class Trainer:
     def _loop(self, run_log: RunLog) -> float:
         """Train until the budget is spent; returns the final validation PTC."""
         cfg, p = self.cfg, self.progress
-        start = time.monotonic() - p.elapsed
+        clock = TrainingClock(p.elapsed)
         last_eval = last_ckpt = last_print = time.monotonic()
         rate_mark = (time.monotonic(), p.env_steps, p.updates)
         while self.fraction_done() < 1.0:
             self.advance()
-            p.elapsed = time.monotonic() - start
+            p.elapsed = clock.tick()
+            if clock.paused_s:
+                self.log(f"paused for {clock.paused_s / 60:.1f} min (not counted as training time)")
+                last_eval = last_ckpt = last_print = time.monotonic()
+                rate_mark = (time.monotonic(), p.env_steps, p.updates)
             now = time.monotonic()
             validation = None
             if now - last_eval >= cfg.eval_every_seconds and not self.prefilling():
