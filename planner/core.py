@@ -56,6 +56,20 @@ class PlannerCore:
         self.belief = SharedBelief(self.grid, self.fleet, 1)
         self.step = 0
         self._sent: tuple[StepPlan, np.ndarray] | None = None  # the last plan and who got it
+        self.blocked_moves: list[tuple[int, int, int]] = []  # (agent, cell, action), in order
+
+    def restore_blocked_moves(self, moves: np.ndarray) -> None:
+        """Block again the moves a resumed mission had found unsailable ((K, 3) agent, cell,
+        action); ValueError naming what is wrong for an array this site cannot hold."""
+        moves = np.asarray(moves)
+        limits = (self.fleet.n, self.grid.n_cells, 8)
+        if moves.dtype.kind not in "iu" or moves.ndim != 2 or moves.shape[1] != 3 \
+                or ((moves < 0) | (moves >= np.array(limits))).any():
+            raise ValueError(f"blocked moves: expected (K, 3) integers (agent < {limits[0]}, "
+                             f"cell < {limits[1]}, action < 8), got {moves.dtype} {moves.shape}")
+        for agent, cell, action in moves.tolist():
+            self.moves.block(agent, cell, action)
+            self.blocked_moves.append((agent, cell, action))
 
     def note_sent(self, plan: StepPlan, sent: np.ndarray) -> None:
         """Which boats took ``plan``'s waypoints (the next :meth:`plan` checks they moved)."""
@@ -123,6 +137,7 @@ class PlannerCore:
         blocked = []
         for i in np.flatnonzero(stuck):
             self.moves.block(int(i), int(last.cells[i]), int(last.actions[i]))
+            self.blocked_moves.append((int(i), int(last.cells[i]), int(last.actions[i])))
             blocked.append((int(i), int(last.cells[i]), int(last.targets[i])))
         return blocked
 

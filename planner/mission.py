@@ -40,10 +40,12 @@ from .bus import ZenohBus
 from .core import PlannerCore, StepPlan
 from .messages import FleetMsg, GridInfo, ModelMsg, PlanMsg, PlanTarget, Run, VehicleStatus
 from .mission_log import MissionLog
-from .mission_state import MissionState, model_digest
+from .mission_state import MissionState, MissionStateError, model_digest
 from .site import Site
 
 log = logging.getLogger(__name__)
+
+BLOCKED_MOVES_KEY = "planner.blocked_moves"  # in the state's extras: kept across a resume
 
 StepObserver = Callable[[StepPlan], dict[str, Any]]
 StateExtras = Callable[[], dict[str, Any]]
@@ -108,6 +110,11 @@ class Mission:
             resume.check_site(site.name, list(site.vehicle_ids))
             self.autopilot_originals = resume.autopilot_originals()
             resume.restore_belief(core.belief)
+            if BLOCKED_MOVES_KEY in resume.extras:
+                try:
+                    core.restore_blocked_moves(resume.extras[BLOCKED_MOVES_KEY])
+                except ValueError as exc:
+                    raise MissionStateError(f"the saved state's {exc}") from None
             core.step = resume.steps_done
             self.rejected.update(resume.rejected)
         self.on_step: Callable[[StepPlan], None] | None = None
@@ -276,6 +283,7 @@ class Mission:
         if self.options.state_dir is None:
             return
         extras = self.state_extras() if self.state_extras is not None else {}
+        extras[BLOCKED_MOVES_KEY] = np.array(self.core.blocked_moves, np.int64).reshape(-1, 3)
         MissionState.capture(
             self.core.belief, steps_done=self.steps_done, runs=self.runs,
             log_bytes=self.log.bytes_written, rejected=Counter(self.rejected), extras=extras,

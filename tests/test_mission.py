@@ -421,3 +421,37 @@ def _deploy_latlon(site):
     import numpy as np
 
     return np.array([site.geo.cell_to_latlon(int(r), int(c)) for r, c in site.deploy_cells[:len(site.vehicles)]], float)
+
+
+def test_blocked_moves_survive_a_resume_and_a_hostile_list_is_refused(pond, tmp_path) -> None:
+    import numpy as np
+
+    from planner.core import PlannerCore
+    from planner.mission import BLOCKED_MOVES_KEY
+    from planner.mission_state import MissionState
+    from policies.greedy import GreedyPolicy
+
+    core = PlannerCore(pond, GreedyPolicy(seed=0))
+    latlon = _deploy_latlon(pond)
+    present = np.ones(len(pond.vehicles), bool)
+    first = core.plan(latlon, present, {})
+    core.note_sent(first, present)
+    core.plan(latlon, present, {})  # nobody moved: every move sent is blocked
+    assert core.blocked_moves
+    MissionState.capture(core.belief, steps_done=2, runs=[], log_bytes=0, extras={
+        BLOCKED_MOVES_KEY: np.array(core.blocked_moves, np.int64).reshape(-1, 3)},
+        meta={"site": pond.name}).save(tmp_path)
+    saved = MissionState.load(tmp_path).extras[BLOCKED_MOVES_KEY]
+
+    resumed = PlannerCore(pond, GreedyPolicy(seed=0))
+    resumed.restore_blocked_moves(saved)
+    assert resumed.blocked_moves == core.blocked_moves
+    for agent, cell, action in core.blocked_moves:
+        assert resumed.moves.targets(agent, np.array([cell]))[0, action] == -1
+    fresh = PlannerCore(pond, GreedyPolicy(seed=0))
+    for hostile in (np.array([[0, -1, 2]]), np.array([[9, 0, 0]]), np.array([[0, 0, 8]]),
+                    np.array([[0.5, 1, 2]]), np.zeros((2, 2), np.int64),
+                    np.array([[0, fresh.grid.n_cells, 0]])):
+        with pytest.raises(ValueError, match=r"blocked moves: expected \(K, 3\) integers"):
+            fresh.restore_blocked_moves(hostile)
+    assert fresh.blocked_moves == []  # checked before any is applied
