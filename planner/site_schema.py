@@ -114,15 +114,19 @@ ForwardAddress = Annotated[MavlinkAddress, AfterValidator(check_forward)]
 """Where the bridge forwards the fleet's MAVLink to a ground station (``forward:``)."""
 
 
-def forward_is_local(address: str) -> bool:
-    """True when a forward address stays on this host (loopback or ``localhost``)."""
-    host = address.split(":")[1]
+def is_loopback_host(host: str) -> bool:
+    """True for ``localhost`` and loopback IP addresses (a host name could resolve anywhere)."""
     if host == "localhost":
         return True
     try:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
-        return False  # a host name could resolve anywhere
+        return False
+
+
+def forward_is_local(address: str) -> bool:
+    """True when a forward address stays on this host (loopback or ``localhost``)."""
+    return is_loopback_host(address.split(":")[1])
 
 
 def _check_zenoh_endpoint(value: str) -> str:
@@ -147,13 +151,7 @@ def endpoint_is_local(endpoint: str) -> bool:
     proto, _, address = endpoint.partition("/")
     if proto in ("unixsock-stream", "serial"):
         return True
-    host = address.split("?", 1)[0].split("#", 1)[0].rsplit(":", 1)[0].strip("[]")
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False  # a host name could resolve anywhere
+    return is_loopback_host(address.split("?", 1)[0].split("#", 1)[0].rsplit(":", 1)[0].strip("[]"))
 
 
 def refuse_beyond_loopback(what: str, remote: list[str], example: str, switch: str) -> None:

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import ipaddress
 import json
 import logging
 from collections.abc import AsyncIterator, Callable
@@ -37,6 +36,7 @@ from urllib.parse import urlsplit
 from aiohttp import WSMsgType, web
 
 from planner.bus_client import BusConfig, LatestFleet, LatestModel, LatestPlan, open_session
+from planner.site_schema import is_loopback_host
 from planner.view_state import ViewState
 
 log = logging.getLogger(__name__)
@@ -52,7 +52,7 @@ class ViewError(ValueError):
 
 def check_host(host: str, allow_remote: bool) -> None:
     """Refuse to listen beyond this machine unless ``allow_remote``."""
-    if not allow_remote and not _is_loopback_name(host):
+    if not allow_remote and not is_loopback_host(host):
         raise ViewError(f"--host {host} is not a loopback address: the view has no login and "
                         "shows every boat's position; use --allow-remote to serve it anyway")
 
@@ -60,21 +60,12 @@ def check_host(host: str, allow_remote: bool) -> None:
 def request_refusal(host_header: str, origin: str | None, allow_remote: bool) -> str | None:
     """Why a request with these ``Host`` and ``Origin`` headers is refused (None: served)."""
     host = urlsplit(f"//{host_header}").hostname or ""
-    if not allow_remote and not _is_loopback_name(host):
+    if not allow_remote and not is_loopback_host(host):
         return (f"Host {host_header!r} is not this machine (the view answers to 127.0.0.1 or "
                 "localhost)")
     if origin is not None and urlsplit(origin).netloc.lower() != host_header.lower():
         return f"Origin {origin!r} is not the view's own page (http://{host_header})"
     return None
-
-
-def _is_loopback_name(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 @dataclass
