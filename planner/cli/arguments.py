@@ -60,16 +60,12 @@ def world_config(args: argparse.Namespace) -> Any:
 
 def load_map(path: str) -> Any:
     """The grid of a 0/1 CSV map (with its YAML sidecar), or CliError saying what is wrong."""
-    import yaml
-
     from sim import MapError, load_grid
 
     try:
         return load_grid(path)
-    except MapError as exc:
+    except MapError as exc:  # a bad sidecar too: load_grid names it
         raise CliError(str(exc)) from None
-    except yaml.YAMLError as exc:
-        raise CliError(f"map sidecar of {path} is not valid YAML: {exc}".splitlines()[0]) from None
     except OSError as exc:
         raise CliError(f"cannot read map file {path}: {exc.strerror}") from None
 
