@@ -264,6 +264,9 @@ def largest_camera_radius(measures: SiteMeasures, cell_size_m: float, limit: int
     return None
 
 
+PER_EPISODE_PARTS = ("belief", "policy features")  # one per episode stepped together
+
+
 def map_memory(grid: Grid, world: WorldConfig, n_envs: int = 1) -> MemoryEstimate:
     """What evaluating or training on a CSV map takes with ``n_envs`` episodes stepped
     together: the site estimate at one metre per cell (the tables are the same), its
@@ -289,8 +292,6 @@ def map_memory(grid: Grid, world: WorldConfig, n_envs: int = 1) -> MemoryEstimat
     details = {**estimate.details, **{k: f"x {n_envs} episodes" for k in PER_EPISODE_PARTS}}
     return replace(estimate, parts=parts, details=details)
 
-
-PER_EPISODE_PARTS = ("belief", "policy features")
 
 
 def map_memory_problem(grid: Grid, world: WorldConfig, n_envs: int,

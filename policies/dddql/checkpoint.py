@@ -30,6 +30,10 @@ SHIPPED_DIR = Path(__file__).resolve().parent / "checkpoints"
 TEAMS = TEAM_LABELS  # the networks of a fleet checkpoint, by team label
 
 
+TORCH_READ_ERRORS = (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError)
+"""What ``torch.load(..., weights_only=True)`` raises for a missing, damaged or code-carrying file."""
+
+
 class CheckpointError(ValueError):
     """A checkpoint that cannot be found or read."""
 
@@ -93,7 +97,7 @@ def load_checkpoint(name_or_path: str | os.PathLike) -> FleetCheckpoint:
     path = resolve_checkpoint(name_or_path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as exc:
+    except TORCH_READ_ERRORS as exc:
         raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a {FORMAT} checkpoint")

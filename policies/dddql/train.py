@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import copy
 import json
-import pickle
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -41,7 +40,7 @@ from sim.team import Team
 
 from ..greedy import GreedyPolicy
 from ..registry import SHIPPED_PREFIX
-from .checkpoint import TEAMS, FleetCheckpoint, load_checkpoint, save_checkpoint
+from .checkpoint import TEAMS, TORCH_READ_ERRORS, FleetCheckpoint, load_checkpoint, save_checkpoint
 from .curriculum import FleetSizes, launch_capacity, task_world, validation_maps
 from .features import Features, build_features, n_scalars
 from .inference import one_blas_thread, team_q_values, torch_q
@@ -181,7 +180,7 @@ def _read_train_state(path: Path) -> dict:
     cannot run code here (``weights_only``), and a damaged file is a ValueError naming it."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as exc:
+    except TORCH_READ_ERRORS as exc:
         first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ValueError(f"cannot resume from {path}: not a training state saved by "
                          f"'trashfleet train' ({first_line})") from None
