@@ -28,6 +28,7 @@ Steps, all timed in the autopilot's own clock (``time_boot_ms``), so speed-up do
 
 from __future__ import annotations
 
+import itertools
 import math
 import socket
 import time
@@ -351,6 +352,11 @@ class Probe:
 
     def track(self, sim_s: float, ref: tuple[float, float]) -> list[tuple[float, float, float]]:
         """Positions for ``sim_s`` simulated seconds: (t, north, east) metres from ``ref``."""
+        return [(t, north, east) for t, north, east, _ in self.track_speed(sim_s, ref)]
+
+    def track_speed(self, sim_s: float,
+                    ref: tuple[float, float]) -> list[tuple[float, float, float, float]]:
+        """As :meth:`track`, each point with the ground speed it was reported with (m/s)."""
         points = []
         end = self.clock_s + sim_s
         while self.clock_s < end:
@@ -358,7 +364,7 @@ class Probe:
                           end - self.clock_s) is None:
                 break
             if self.position is not None:
-                points.append((self.clock_s, *north_east_m(ref, self.position)))
+                points.append((self.clock_s, *north_east_m(ref, self.position), self.speed_m_s))
         return points
 
 
@@ -506,22 +512,35 @@ def _drive_outside(p: Probe, rec: dict[str, Any], home: tuple[float, float]) -> 
     started = p.clock_s
     goal = offset(home, OUTSIDE_NORTH_M, 0.0)
     p.goto(goal)
-    first = p.track(6.0, home)
-    rec["drive_speed_m_s"] = _r(p.speed_m_s)  # WP_SPEED was set to 3
+    first = p.track_speed(6.0, home)
+    # Both speed figures are read off the track, not at a moment of the clock: the speed falls
+    # about 1 m/s per simulated second here, so a sample that lands one message late on a busy
+    # machine would read as a different boat.
+    rec["drive_peak_speed_m_s"] = _r(max(v for *_, v in first))  # WP_SPEED was set to 3
     target = p.position_target
     rec["position_target_in_guided"] = target is not None and target[0] == "GUIDED"
     rec["position_target_is_goal_m"] = (None if target is None else
                                        _r(distance_m((target[1], target[2]), goal)))
     rec["change_speed_driving"] = p.command(mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 4.0, -1)
-    second = p.track(4.0, home)
-    rec["drive_speed_after_change_m_s"] = _r(p.speed_m_s)
-    rest = p.track(20.0, home)
-    points = first + second + rest
+    second = p.track_speed(4.0, home)
+    rest = p.track_speed(20.0, home)
+    # the fence's speed cap is a function of the distance to it: compare it where, not when
+    rec["drive_speed_at_25m_north_after_change_m_s"] = _r(_speed_where_north(second + rest, 25.0))
+    points = [(t, north, east) for t, north, east, _ in first + second + rest]
     rec["outside_target_max_north_m"] = _r(max(n for _, n, _ in points), 0)
     rec["outside_target_final_north_m"] = _r(points[-1][1], 0)
     rec["outside_target_final_speed_m_s"] = _r(p.speed_m_s)
     rec["outside_target_mode"] = p.mode
     rec["outside_target_texts"] = sorted(set(p.texts_since(started)))
+
+
+def _speed_where_north(points: list[tuple[float, float, float, float]],
+                       north_m: float) -> float | None:
+    """The speed, interpolated, where the track first reaches ``north_m`` (None: it never does)."""
+    for (_, n0, _, v0), (_, n1, _, v1) in itertools.pairwise(points):
+        if n0 < north_m <= n1:
+            return v0 + (v1 - v0) * (north_m - n0) / (n1 - n0)
+    return None
 
 
 def _breach(p: Probe, rec: dict[str, Any], home: tuple[float, float]) -> None:

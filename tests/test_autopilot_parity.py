@@ -64,8 +64,9 @@ TOLERANCES: dict[str, Compare] = {
     "armed_guided_s": within(3.0),  # SITL ~42 s ("EKF3 IMU0 is using GPS")
     "fence_enable_first": both_in(mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_FAILED),
     "fence_enable_after_s": within(1.0),  # SITL's polygon loader runs at 10 Hz: refused or not
-    "drive_speed_m_s": within(0.8),  # 6 s into a drive, fence avoidance already slowing both
-    "drive_speed_after_change_m_s": within(0.5),
+    # ours has no throttle lag: it peaks 1.2 s earlier and 0.3 m/s faster before the fence's cap
+    "drive_peak_speed_m_s": within(0.5),
+    "drive_speed_at_25m_north_after_change_m_s": within(0.3),  # the cap: where, not when
     "outside_target_max_north_m": within(1.5),  # both stop FENCE_MARGIN short of 40 m
     "outside_target_final_north_m": within(1.5),
     "outside_target_final_speed_m_s": within(0.2),
@@ -119,8 +120,8 @@ ARDUPILOT_RECORD: dict[str, Any] = {
     "change_speed_driving": 0,
     "change_speed_stationary": 4,
     "disarm_result": 0,
-    "drive_speed_after_change_m_s": 2.0,
-    "drive_speed_m_s": 4.7,
+    "drive_peak_speed_m_s": 4.7,
+    "drive_speed_at_25m_north_after_change_m_s": 2.5,
     "early_arm_result": 4,
     "early_arm_texts": ["Arm: Accels inconsistent", "Arm: Battery 1 unhealthy"],
     "fence_bits_before": [True, False, True],
