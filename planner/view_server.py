@@ -76,6 +76,8 @@ class ViewOptions:
     port: int = DEFAULT_PORT  # 0: any free port (tests)
     allow_remote: bool = False
     tiles: Path | None = None  # an XYZ folder of z/x/y.png map tiles
+    # told the page's URL once the port is listening (so a URL printed is one that answers)
+    on_listening: Callable[[str], None] | None = None
 
 
 def tile_zooms(tiles: Path | None) -> list[int]:
@@ -150,6 +152,8 @@ class ViewServer:
                             f"{self.options.port}: {exc.strerror or exc}") from None
         self._runner = runner
         self.port = int(runner.addresses[0][1])
+        if self.options.on_listening is not None:
+            self.options.on_listening(self.url)
 
     async def stop(self) -> None:
         for client in list(self.clients):

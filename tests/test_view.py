@@ -383,8 +383,10 @@ def test_sim_view_prints_the_url_and_a_taken_port_is_one_line(tmp_path, capsys):
         taken.bind(("127.0.0.1", port))
         taken.listen()
         assert main([*argv, "--out", str(tmp_path / "b")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    printed = capsys.readouterr()
+    err = printed.err.strip().splitlines()
     assert len(err) == 1 and "cannot serve the view" in err[0], err
+    assert "view: http" not in printed.out  # a URL is printed only once it answers
 
 
 async def test_local_tiles_are_served_and_placed(pond, tmp_path):

@@ -162,8 +162,6 @@ def _run_sim(args: argparse.Namespace) -> int:
     boats = "ArduPilot SITL boats" if ardurover else "boats"
     print(f"{verb} on {site.name} ({site.path}): {len(site.vehicles)} {boats}, "
           f"{steps} steps, speed-up {args.speedup:g}x; writing {out}", flush=True)
-    if options.view is not None:
-        print(f"view: http://127.0.0.1:{options.view.port}/", flush=True)
     with _mission_progress(not args.no_progress, steps) as on_step:
         try:
             report = _run_service(args, out, simulate(site, options, on_step=on_step))
@@ -205,7 +203,8 @@ def _view_options(args: argparse.Namespace) -> Any:
         raise CliError(f"--view-port {args.view_port}: expected 1..65535")
     from planner.view_server import ViewOptions
 
-    return ViewOptions(port=args.view_port)
+    return ViewOptions(port=args.view_port,
+                       on_listening=lambda url: print(f"view: {url}", flush=True))
 
 
 def _ardurover(args: argparse.Namespace) -> Path | None:
