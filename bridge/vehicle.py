@@ -631,10 +631,24 @@ class Vehicle:
             await asyncio.sleep(retry_s)
 
     async def upload_mission(self, items: Sequence[mp.MissionItem], timeout: float = 15.0) -> None:
-        """Upload waypoint mission items (for the mission service)."""
+        """Upload waypoint mission items (for the mission service); every one is flown.
+
+        ArduPilot keeps home as mission item 0 (it overwrites what is sent there and AUTO
+        starts at item 1), so for it a home placeholder goes first; PX4 flies item 0."""
         self._check_link()
+        if not self.is_px4:
+            items = [mp.MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, *self._home_or_position()),
+                     *items]
         async with self._mission_lock:
             await mp.upload_items(self, items, mp.MISSION, timeout=timeout)
+
+    def _home_or_position(self) -> tuple[float, float]:
+        """Where the vehicle's home is (its position where none is known yet): what ArduPilot
+        would keep as item 0 anyway."""
+        state = self._state
+        if state.home_lat is not None and state.home_lon is not None:
+            return (state.home_lat, state.home_lon)
+        return (state.lat or 0.0, state.lon or 0.0)
 
     # -- waiting and streaming -----------------------------------------------------------------
 

@@ -355,8 +355,16 @@ async def test_waypoint_mission_upload_runs_in_auto(boats, bridge) -> None:
                                               frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)
                                   for lat, lon in waypoints])
     await vehicle.set_mode("AUTO")
-    await vehicle.wait_for(lambda s: s.mode == "HOLD", 6, "mission finished")
+    closest = [float("inf")] * len(waypoints)
+
+    def finished(state) -> bool:  # also books how near the boat came to each waypoint
+        for i, waypoint in enumerate(waypoints):
+            closest[i] = min(closest[i], boat.model.distance_to(*waypoint))
+        return state.mode == "HOLD"
+
+    await vehicle.wait_for(finished, 8, "mission finished")
     assert boat.model.distance_to(*waypoints[-1]) <= 2.5
+    assert max(closest) <= 3.0, closest  # every waypoint flown: ArduPilot's item 0 is home
 
 
 @bounded(5)
