@@ -169,7 +169,12 @@ three times, at sizes from the smallest to the largest."""
 
 def heldout_spec(seed: int) -> HarbourSpec:
     """The spec of held-out seed ``seed``: its exact size and style, other knobs default."""
-    i = HELDOUT_SEEDS.index(seed)
+    return suite_slot_spec(HELDOUT_SEEDS.index(seed))
+
+
+def suite_slot_spec(i: int) -> HarbourSpec:
+    """Slot ``i`` of the held-out design: size ``HELDOUT_SIZES[i]``, style ``STYLES[i % 4]``.
+    Other sets drawn to the same design (validation) use it with seeds of their own."""
     rows, cols = HELDOUT_SIZES[i]
     return HarbourSpec(height=rows, width=cols, styles=(STYLES[i % len(STYLES)],))
 

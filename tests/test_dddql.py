@@ -493,6 +493,43 @@ def test_resume_with_another_validation_protocol_rescores_the_kept_best(tmp_path
     assert any("dropped 1 rows" in line for line in lines), lines
 
 
+def test_a_best_checkpoint_scored_on_other_validation_maps_is_scored_again_on_resume(tmp_path):
+    """Validation maps that changed between a run's start and its resume (a new validation
+    set) get the kept best.pt re-scored, as more episodes do: no comparing means of two sets."""
+    out = tmp_path / "run"
+    cfg = {"map": "room", "variant": "plain", "out": str(out), "n_envs": 8, "buffer": 5_000,
+           "learning_starts": 500, "eval_every_seconds": 1e9, "checkpoint_every_seconds": 1e9,
+           "save_replay": False, "world": ROOM_WORLD, "eval_episodes": 4}
+    Trainer(room_grid(), TrainConfig(budget_seconds=4, **cfg), log=lambda _line: None).run()
+    lines: list[str] = []
+    Trainer(room_grid(), TrainConfig(budget_seconds=6, **cfg), log=lines.append).run(resume=True)
+    assert not any("re-validated" in line for line in lines), lines  # same maps: kept as is
+    best = load_checkpoint(out / "best.pt")
+    save_checkpoint(out / "best.pt", best.networks, best.world,
+                    {**best.metadata, "validation_maps": ["harbour-900"]})  # the old set
+    lines = []
+    Trainer(room_grid(), TrainConfig(budget_seconds=8, **cfg), log=lines.append).run(resume=True)
+    assert any("re-validated on 4 episodes" in line for line in lines), lines
+
+
+def test_validation_harbours_follow_the_heldout_design_with_seeds_of_their_own() -> None:
+    from policies.dddql.curriculum import VALIDATION_HARBOUR_SEEDS, validation_maps
+    from sim.harbour import HELDOUT_SIZES, heldout_harbours
+
+    generated = validation_maps([room_grid(), generated_harbour_for_test()])[1:]
+    assert [g.shape for g in generated] == list(HELDOUT_SIZES)
+    assert [g.name for g in generated] == [f"harbour-{s}" for s in VALIDATION_HARBOUR_SEEDS]
+    heldout = heldout_harbours()
+    assert all(not np.array_equal(v.mask, h.mask) for v, h in zip(generated, heldout, strict=True))
+
+
+def generated_harbour_for_test():
+    """One training harbour: a pool holding one makes validation add the generated set."""
+    from policies.dddql.curriculum import generated_training_maps
+
+    return generated_training_maps(1, run_seed=0)[0]
+
+
 def test_a_pooled_run_draws_maps_and_fleet_sizes_and_validates_on_each_map(tmp_path):
     """Two maps, fleets of 1-2 scouts x 1-2 cleaners, two slots: every slot changes task each
     episode length, each task's fleet is within the ranges, and both maps are validated."""

@@ -8,7 +8,8 @@ task's fleet, capped by the map's launch cells; unset, every task flies the worl
 
 Validation (checkpoint selection) uses its own maps: every map of the pool that was not
 generated, plus generated harbours from :data:`VALIDATION_HARBOUR_SEEDS`, which are neither
-training nor held-out seeds, each with the world's fleet.
+training nor held-out seeds, drawn to the held-out set's design (its twelve sizes, 30 x 30 to
+160 x 160, and styles), each with the world's fleet.
 """
 
 from __future__ import annotations
@@ -20,12 +21,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import Grid, WorldConfig
-from sim.harbour import HELDOUT_SEEDS, TRAIN_SEEDS, generate_harbour
+from sim.harbour import HELDOUT_SEEDS, HELDOUT_SIZES, TRAIN_SEEDS, generate_harbour, suite_slot_spec
 
 GENERATED_PREFIX = "generated:"
-VALIDATION_HARBOUR_SEEDS = tuple(range(900, 906))
+VALIDATION_HARBOUR_SEEDS = tuple(range(912, 912 + len(HELDOUT_SIZES)))
 """Generated harbours for checkpoint selection: below the training seeds (>= 1000) and apart
-from the held-out set."""
+from the held-out set. The i-th is drawn to held-out slot ``i``'s size and style. (The first
+set, seeds 900-905 with the default spec, all came out 105-155 cells a side, where Greedy
+scores 0-54, so maps like a field site, where Greedy is near 97, had no say in which
+checkpoint was kept; new seeds, so that a name like harbour-900 keeps one meaning.)"""
 assert not set(VALIDATION_HARBOUR_SEEDS) & set(HELDOUT_SEEDS)
 assert min(VALIDATION_HARBOUR_SEEDS) < TRAIN_SEEDS.start
 SEEDS_PER_RUN = 100_000  # each run seed draws its generated maps from its own block
@@ -62,7 +66,8 @@ def generated_training_maps(count: int, run_seed: int) -> list[Grid]:
 def validation_maps(pool: Sequence[Grid]) -> list[Grid]:
     """The maps checkpoints are chosen on (see the module docstring)."""
     given = [g for g in pool if not is_generated(g)]
-    generated = ([generate_harbour(s) for s in VALIDATION_HARBOUR_SEEDS]
+    generated = ([generate_harbour(s, suite_slot_spec(i))
+                  for i, s in enumerate(VALIDATION_HARBOUR_SEEDS)]
                  if len(given) < len(pool) else [])
     return given + generated
 

@@ -467,7 +467,8 @@ class Trainer:
         if dropped:
             self.log(f"log.csv: dropped {dropped} rows written after that checkpoint by an "
                      f"interrupted run (their timeline is not the one resumed)")
-        if state["config"].get("eval_episodes") != self.cfg.eval_episodes:
+        if (state["config"].get("eval_episodes") != self.cfg.eval_episodes
+                or self._best_validated_elsewhere()):
             self._revalidate_best()
         return True
 
@@ -485,6 +486,15 @@ class Trainer:
             team.net.load_state_dict(net.state_dict())
             team.sync_target()
         self.log(f"networks initialised from {reference}")
+
+    def _best_validated_elsewhere(self) -> bool:
+        """Whether the kept best.pt was scored on other validation maps than this code's
+        (the validation set changed between the run's start and this resume)."""
+        best = self.out / "best.pt"
+        if not best.is_file():
+            return False
+        kept = load_checkpoint(best).metadata.get("validation_maps")
+        return kept is not None and kept != [g.name for g in self.validation]
 
     def _revalidate_best(self) -> None:
         """The validation protocol changed: score the kept best.pt again under the new one, so
