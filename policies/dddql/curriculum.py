@@ -27,9 +27,9 @@ GENERATED_PREFIX = "generated:"
 VALIDATION_HARBOUR_SEEDS = tuple(range(912, 912 + len(HELDOUT_SIZES)))
 """Generated harbours for checkpoint selection: below the training seeds (>= 1000) and apart
 from the held-out set. The i-th is drawn to held-out slot ``i``'s size and style. (The first
-set, seeds 900-905 with the default spec, all came out 105-155 cells a side, where Greedy
-scores 0-54, so maps like a field site, where Greedy is near 97, had no say in which
-checkpoint was kept; new seeds, so that a name like harbour-900 keeps one meaning.)"""
+set, seeds 900-905 with the default spec, all came out 105-155 cells a side, so maps of a
+small site's size had no say in which checkpoint was kept but for the paper's two; new
+seeds, so that a name like harbour-900 keeps one meaning.)"""
 assert not set(VALIDATION_HARBOUR_SEEDS) & set(HELDOUT_SEEDS)
 assert min(VALIDATION_HARBOUR_SEEDS) < TRAIN_SEEDS.start
 SEEDS_PER_RUN = 100_000  # each run seed draws its generated maps from its own block
