@@ -26,8 +26,9 @@ sys.path.insert(0, str(ROOT))
 from planner.site import shipped_sites
 
 
-def mission_ptc(site: Path, policy: str, seed: int, speedup: float, out: Path) -> float:
-    """PTC (%) of one ``trashfleet sim`` mission; raises with its output if it failed."""
+def mission_ptc(site: Path, policy: str, seed: int, speedup: float, out: Path) -> tuple[float, int]:
+    """PTC (%) of one ``trashfleet sim`` mission and how often the fleet fell short of the
+    plan (waypoints not sent, moves blocked); raises with its output if it failed."""
     cmd = [sys.executable, "-c", "import sys; from planner.cli import main; sys.exit(main())", "sim", "--site", str(site), "--seed", str(seed),
            "--policy", policy, "--speedup", str(speedup), "--no-progress", "--out", str(out)]
     done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, check=False)
@@ -36,7 +37,7 @@ def mission_ptc(site: Path, policy: str, seed: int, speedup: float, out: Path) -
     report = json.loads((out / "report.json").read_text())
     if report["reason"] != "completed":
         raise RuntimeError(f"{out}: mission ended {report['reason']!r}, not completed")
-    return float(report["ptc"])
+    return float(report["ptc"]), sum(report.get("shortfalls", {}).values())
 
 
 def paired_summary(ours: list[float], base: list[float]) -> str:
@@ -62,12 +63,16 @@ def main() -> None:
             print(f"{Path(site).stem}: {args.policy} vs {args.baseline}, PTC % per seed", flush=True)
             ours, base = [], []
             for seed in range(args.seeds):
-                a = mission_ptc(site, args.policy, seed, args.speedup, Path(tmp) / f"{Path(site).stem}-{seed}-a")
-                b = mission_ptc(site, args.baseline, seed, args.speedup, Path(tmp) / f"{Path(site).stem}-{seed}-b")
+                a, short_a = mission_ptc(site, args.policy, seed, args.speedup, Path(tmp) / f"{Path(site).stem}-{seed}-a")
+                b, short_b = mission_ptc(site, args.baseline, seed, args.speedup, Path(tmp) / f"{Path(site).stem}-{seed}-b")
                 ours.append(a)
                 base.append(b)
-                print(f"  seed {seed}: {a:6.2f} {b:6.2f}  ({a - b:+.2f})", flush=True)
+                print(f"  seed {seed}: {a:6.2f} {b:6.2f}  ({a - b:+.2f})  shortfalls {short_a} {short_b}",
+                      flush=True)
             print(f"  {paired_summary(ours, base)}", flush=True)
+    print("shortfalls: waypoints not sent + moves blocked per mission; more than a few mean the "
+          "boats fell behind the planner's clock (a loaded machine at this speed-up): rerun "
+          "those seeds on an idle machine or at a lower --speedup", flush=True)
 
 
 if __name__ == "__main__":

@@ -77,6 +77,8 @@ class MissionResult:
     rejected: Counter = field(default_factory=Counter)
     last_plan: StepPlan | None = None
     edge: dict[str, Any] = field(default_factory=dict)  # rejected/dropped at the links
+    # what the fleet did not do as planned, this run: "waypoints not sent", "moves blocked"
+    shortfalls: Counter = field(default_factory=Counter)
 
 
 class Mission:
@@ -97,6 +99,7 @@ class Mission:
         self.grid_info = GridInfo.from_site_grid(site.geo)
         self.vehicles: dict[int, Vehicle] = {}
         self.rejected: Counter = Counter()
+        self.shortfalls: Counter = Counter()  # MissionResult.shortfalls
         self._armed_by_us: set[int] = set()  # sysids this mission armed
         self._flying: set[int] = set()  # sysids that reached GUIDED under this mission
         self.resumed_from = resume
@@ -211,7 +214,7 @@ class Mission:
                          wall_s=round(time.monotonic() - start, 3),
                          rejected=dict(self.rejected), edge=self.edge_counts())
         return MissionResult(self.steps_done, reason, time.monotonic() - start, self.rejected,
-                             plan, self.edge_counts())
+                             plan, self.edge_counts(), self.shortfalls)
 
     async def _fly(self, steps: int) -> StepPlan | None:
         await self.connect()
@@ -266,6 +269,7 @@ class Mission:
 
     def _log_blocked(self, plan: StepPlan) -> None:
         w = self.core.grid.shape[1]
+        self.shortfalls["moves blocked"] += len(plan.blocked)
         for agent, cell, target in plan.blocked:
             log.warning("boat %s could not sail from node %s to %s (still there a step later): "
                         "that move is not offered to it again", self.site.vehicles[agent].id,
@@ -331,6 +335,7 @@ class Mission:
                 return True
             except BridgeError as exc:
                 log.warning("boat %s: waypoint not sent: %s", self.site.vehicles[i].id, exc)
+                self.shortfalls["waypoints not sent"] += 1
                 return False
 
         idx = [i for i in range(len(plan.present)) if plan.present[i]]

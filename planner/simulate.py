@@ -81,11 +81,15 @@ class SimReport:
     log: str
     png: str | None = None
     edge: dict[str, Any] = dataclasses.field(default_factory=dict)  # link rejects and drops
+    # waypoints not sent, moves blocked (this run): many on a loaded machine at a high
+    # speed-up mean the boats fell behind the planner's clock, and the PTC is not the policy's
+    shortfalls: dict[str, int] = dataclasses.field(default_factory=dict)
 
     def summary(self) -> str:
+        fell_short = "".join(f"; {n} {what}" for what, n in sorted(self.shortfalls.items()) if n)
         return (f"{self.site}: {self.steps} steps ({self.reason}) in {self.wall_s:.1f} s wall; "
                 f"PTC {self.ptc:.1f}% ({self.collected}/{self.total} items), MSE (paper) "
-                f"{self.mse_paper:.4f}, MSE plain {self.mse_plain:.5f}; log {self.log}")
+                f"{self.mse_paper:.4f}, MSE plain {self.mse_plain:.5f}{fell_short}; log {self.log}")
 
 
 def free_port() -> int:
@@ -397,7 +401,7 @@ def _report(site: Site, policy: Policy, core: PlannerCore, fleet: SimulatedFleet
         ptc=100.0 * world.collected / world.total, mse_paper=float(mse_paper(truth, model)),
         mse_plain=float(mse_plain(truth, model)), total=world.total, collected=world.collected,
         wall_s=wall_s, rejected=dict(result.rejected), log=str(out / "mission.jsonl"),
-        edge=result.edge,
+        edge=result.edge, shortfalls=dict(result.shortfalls),
     )
     report.png = str(render_mission(out / "mission.jsonl", out / "mission.png", site=site))
     (out / "report.json").write_text(json.dumps(dataclasses.asdict(report), indent=2) + "\n")

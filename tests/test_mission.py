@@ -190,6 +190,25 @@ async def test_a_boat_that_drops_its_link_is_planned_around_and_rejoins(pond, tm
     assert any(s["sent"][2] for s in steps[back:]), "the boat got waypoints again"
 
 
+async def test_a_boat_that_stops_making_way_shows_in_the_reports_shortfalls(pond, tmp_path):
+    """A boat whose motor gives out (here: cruise speed 0 after step 3) stays on its node:
+    its moves are blocked one by one, and the report says how often the fleet fell short."""
+    fleet_ref = {}
+
+    def on_step(plan):
+        if plan.step == 3:
+            fleet_ref["fleet"].boats[2].model.cruise_speed_m_s = 0.0
+
+    options = SimOptions(out=tmp_path, speedup=SPEEDUP, steps=10, free_ports=True, seed=2)
+    async with asyncio.timeout(60):
+        report = await simulate(pond, options, on_step=on_step,
+                                mission_hook=lambda _m, f: fleet_ref.setdefault("fleet", f))
+    assert report.reason == "completed"
+    assert report.shortfalls.get("moves blocked", 0) >= 2, report.shortfalls
+    assert json.loads(Path(tmp_path / "report.json").read_text())["shortfalls"] == report.shortfalls
+    assert "moves blocked" in report.summary()
+
+
 async def test_cancelling_a_mission_holds_the_boats_and_keeps_the_log(pond, tmp_path):
     fleet_ref = {}
     options = SimOptions(out=tmp_path, speedup=SPEEDUP, steps=200, free_ports=True)
