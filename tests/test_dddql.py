@@ -342,8 +342,10 @@ def test_shipped_checkpoint_has_its_metadata_and_plays_on_any_grid(name):
     sidecar = json.loads((SHIPPED_DIR / f"{name}.json").read_text())  # what a reader opens
     missing = [key for key in (*SHIPPED_METADATA, "world") if key not in sidecar]
     assert not missing, f"{name}.json lacks {missing}"
-    own_row = sidecar["evaluation"][sidecar["grid"]]
-    assert 0.0 <= own_row["ptc"] <= 100.0 and own_row["ptc_ci"] >= 0.0
+    # a fleet of one map is evaluated on it; a generalist on each of its validation maps
+    rows = (sidecar["evaluation"]["validation_per_map"].values() if sidecar.get("generalist")
+            else [sidecar["evaluation"][sidecar["grid"]]])
+    assert rows and all(0.0 <= row["ptc"] <= 100.0 and row["ptc_ci"] >= 0.0 for row in rows)
     grid = grid_from_text(ROOM, deploy=ROOM_DEPLOY)
     world = WorldConfig(**ROOM_WORLD)
     env = CleanupEnv(grid, world, n_envs=4)
