@@ -293,6 +293,7 @@ class SitlBoat(_FenceBehaviour, _Telemetry, _Commands, _MissionProtocol, _ParamP
         self._next_home_check = 0.0
         self._next_prearm_report = _PREARM_REPORT_S
         self._prearm_ok = False  # the last periodic pre-arm check (SYS_STATUS says it)
+        self._position_reported = False  # a GLOBAL_POSITION_INT with a position went out
         self._rtl_reached = False
         self._fence_enabled = self._fence_mask_from_param()  # AC_Fence::_enabled_fences
         self._fence_enable_param = self.parameters["FENCE_ENABLE"]
@@ -610,7 +611,9 @@ class SitlBoat(_FenceBehaviour, _Telemetry, _Commands, _MissionProtocol, _ParamP
                 self.model.distance_to(*self.home) >= _HOME_MIN_CHANGE_M:
             self._set_home(self.position)
         failure = self._arming_failure()
-        self._prearm_ok = failure is None
+        # ArduPilot reports its position for seconds before its pre-arm checks pass; ours
+        # could pass them in the tick of the GPS fix, its SYS_STATUS out before any position
+        self._prearm_ok = failure is None and self._position_reported
         if sim_now >= self._next_prearm_report:
             self._next_prearm_report = sim_now + _PREARM_REPORT_S
             if failure is not None:

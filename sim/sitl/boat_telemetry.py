@@ -54,6 +54,7 @@ class _Telemetry:
     battery_wh: float
     _battery_full_wh: float
     _prearm_ok: bool
+    _position_reported: bool
     _home_set: bool
     _sim_now: float
     _intervals: dict[int, float]  # msg id -> interval in sim seconds
@@ -161,6 +162,7 @@ class _Telemetry:
 
     def _global_position(self) -> mavlink.MAVLink_message:
         lat, lon = self._reported_position()
+        self._position_reported = self._position_reported or bool(lat or lon)
         vn, ve = self.model.velocity_ne
         return mavlink.MAVLink_global_position_int_message(
             self._time_boot_ms(), lat, lon, 0, 0, round(vn * 100), round(ve * 100), 0,
