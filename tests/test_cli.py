@@ -169,6 +169,28 @@ def test_train_on_a_site_takes_its_grid_and_fleet(tmp_path, capsys) -> None:
         assert says in capsys.readouterr().err
 
 
+def test_eval_on_a_site_takes_its_grid_fleet_and_mission_length(tmp_path, capsys) -> None:
+    shipped = Path(__file__).parents[1] / "field_configs" / "plymouth_sound.yaml"
+    # a third scout, so the site's fleet (3 + 2) differs from the paper's world (2 + 2)
+    extra = ('  - {id: scout-3, team: scout, mavlink: "udpin:127.0.0.1:14590", sysid: 5,\n'
+             '     speed_mps: 1.5, camera_radius_m: 40.0}\n')
+    text = shipped.read_text().replace("  - {id: cleaner-1,", extra + "  - {id: cleaner-1,", 1)
+    site = tmp_path / "three_scouts.yaml"
+    site.write_text(text.replace("steps: 150", "steps: 12"))
+    out = tmp_path / "res.json"
+    argv = ["eval", "--map", str(site), "--policy", "random", "--episodes", "2", "--out",
+            str(out), "--no-progress"]
+    assert cli.main(argv) == 0
+    result = json.loads(out.read_text())["results"][0]
+    assert (result["config"]["n_scouts"], result["config"]["n_cleaners"]) == (3, 2)
+    assert result["config"]["episode_length"] == 12
+    assert np.asarray(result["ptc"]).shape == (2, 13)
+    assert "plymouth-sound" in capsys.readouterr().out
+    # --set still has the last word over the site's values
+    assert cli.main([*argv, "--set", "episode_length=5"]) == 0
+    assert json.loads(out.read_text())["results"][0]["config"]["episode_length"] == 5
+
+
 def test_the_train_command_line_is_generated_from_train_config() -> None:
     """One declaration per knob: every TrainConfig field is an option with its help text, and
     what is parsed is what the run gets."""

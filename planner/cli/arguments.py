@@ -9,6 +9,8 @@ from typing import Any
 
 from .dispatch import CliError
 
+SITE_SUFFIXES = (".yaml", ".yml")
+
 
 def add_world_arguments(parser: argparse.ArgumentParser) -> None:
     """--preset, --scout-radius and --set KEY=VALUE: every WorldConfig value is settable."""
@@ -31,14 +33,15 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def world_config(args: argparse.Namespace) -> Any:
-    """The WorldConfig the arguments ask for, or CliError naming the bad value."""
+def world_config(args: argparse.Namespace, base: dict[str, Any] | None = None) -> Any:
+    """The WorldConfig the arguments ask for on top of ``base`` (a site's fleet, say), or
+    CliError naming the bad value."""
     import yaml
     from pydantic import ValidationError
 
     from sim import WorldConfig
 
-    overrides: dict[str, object] = {}
+    overrides: dict[str, object] = dict(base or {})
     for item in args.overrides:
         key, sep, value = item.partition("=")
         if not sep or not key:
@@ -68,6 +71,49 @@ def load_map(path: str) -> Any:
         raise CliError(str(exc)) from None
     except OSError as exc:
         raise CliError(f"cannot read map file {path}: {exc.strerror}") from None
+
+
+def load_site(path: str) -> Any:
+    """A site config, or CliError saying what is wrong with it."""
+    from planner.site import SiteConfigError
+    from planner.site import load_site as load
+
+    try:
+        return load(path)
+    except SiteConfigError as exc:
+        raise CliError(str(exc)) from None
+
+
+def site_fleet_world(site: Any) -> dict[str, Any]:
+    """WorldConfig settings for a site's fleet (each team's vehicles must share a speed and a
+    camera radius: the world has one per team) and its mission length."""
+    from sim.team import Team
+
+    world: dict[str, Any] = {"episode_length": site.mission_steps}
+    for team in Team:
+        vehicles = [v for v in site.vehicles if v.team == team.label]
+        world[f"n_{team.label}s"] = len(vehicles)
+        if not vehicles:
+            continue
+        speeds = {v.cells_per_step for v in vehicles}
+        radii = {v.radius_cells for v in vehicles}
+        if len(speeds) > 1 or len(radii) > 1:
+            raise CliError(f"site {site.name}: the {team.label}s differ in speed {sorted(speeds)} "
+                           f"or camera radius {sorted(radii)} cells; the simulator needs one of each "
+                           "per team (export the grid with 'trashfleet site export' and give "
+                           "--set values instead)")
+        world[f"{team.label}_speed"] = speeds.pop()
+        world[f"{team.label}_radius"] = radii.pop()
+    return world
+
+
+def load_map_or_site(path: str) -> tuple[Any, dict[str, Any]]:
+    """The grid of a CSV map or of a site YAML, and the world settings of a site's fleet and
+    mission length (none for a CSV map)."""
+    if path.endswith(SITE_SUFFIXES):
+        site = load_site(path)
+        return site.geo.grid(site.deploy_cells), site_fleet_world(site)
+    return load_map(path), {}
 
 
 def parse_duration(text: str) -> float:

@@ -9,12 +9,13 @@ from typing import Any
 
 import numpy as np
 
-from .arguments import add_world_arguments, load_map, world_config
+from .arguments import add_world_arguments, load_map_or_site, world_config
 from .dispatch import CliError, register
 
 
 def _eval_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--map", help="0/1 CSV map (1 = water), YAML sidecar")
+    parser.add_argument("--map", help="0/1 CSV map (1 = water) with its YAML sidecar, or a site "
+                        "YAML (its grid, launch cells, fleet and mission length)")
     parser.add_argument(
         "--suite", choices=("heldout",), help="instead of --map: the held-out generated "
         "harbours, the paper's maps (from --paper-maps, when there) and the shipped sites, "
@@ -98,9 +99,9 @@ def _run_eval(args: argparse.Namespace) -> int:
     if args.suite:
         return _run_suite(args)
     if not args.map:
-        raise CliError("give --map CSV (or --suite heldout)")
-    grid = load_map(args.map)
-    config = world_config(args)
+        raise CliError("give --map CSV|SITE.yaml (or --suite heldout)")
+    grid, site_world = load_map_or_site(args.map)
+    config = world_config(args, base=site_world)
     names = _eval_policies(args.policy, args.checkpoint, grid.name)
     _check_eval_inputs(args, grid, config)
     results = []

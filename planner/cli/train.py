@@ -9,15 +9,16 @@ from pathlib import Path
 from typing import Any
 
 from .arguments import (
+    SITE_SUFFIXES,
     add_world_arguments,
     config_arguments,
     config_from_arguments,
     load_map,
+    load_site,
+    site_fleet_world,
     world_config,
 )
 from .dispatch import CliError, register
-
-SITE_SUFFIXES = (".yaml", ".yml")
 
 
 def _train_arguments(parser: argparse.ArgumentParser) -> None:
@@ -101,45 +102,13 @@ def training_maps(spec: str, run_seed: int) -> tuple[list[Any], dict[str, Any]]:
     files = map_files(spec)
     for part in files:
         if part.endswith(SITE_SUFFIXES):
-            site = _load_site(part)
+            site = load_site(part)
             grids.append(site.geo.grid(site.deploy_cells))
             if len(files) == 1 and not generated_count(spec):
                 site_world = site_fleet_world(site)
         else:
             grids.append(load_map(part))
     return grids + generated_training_maps(generated_count(spec), run_seed), site_world
-
-
-def _load_site(path: str) -> Any:
-    from planner.site import SiteConfigError, load_site
-
-    try:
-        return load_site(path)
-    except SiteConfigError as exc:
-        raise CliError(str(exc)) from None
-
-
-def site_fleet_world(site: Any) -> dict[str, Any]:
-    """WorldConfig settings for a site's fleet (each team's vehicles must share a speed and a
-    camera radius: the world has one per team) and its mission length."""
-    from sim.team import Team
-
-    world: dict[str, Any] = {"episode_length": site.mission_steps}
-    for team in Team:
-        vehicles = [v for v in site.vehicles if v.team == team.label]
-        world[f"n_{team.label}s"] = len(vehicles)
-        if not vehicles:
-            continue
-        speeds = {v.cells_per_step for v in vehicles}
-        radii = {v.radius_cells for v in vehicles}
-        if len(speeds) > 1 or len(radii) > 1:
-            raise CliError(f"site {site.name}: the {team.label}s differ in speed {sorted(speeds)} "
-                           f"or camera radius {sorted(radii)} cells; training needs one of each "
-                           "per team (export the grid with 'trashfleet site export' and give "
-                           "--set values instead)")
-        world[f"{team.label}_speed"] = speeds.pop()
-        world[f"{team.label}_radius"] = radii.pop()
-    return world
 
 
 register("train", "train the DDDQL teams on maps (checkpoints, log, learning curve)",
