@@ -60,18 +60,19 @@ deploy:
     - [7.12950, 43.58849]
     - [7.12888, 43.58849]
 
-# Paper fleet: scouts 2 cells/step with a 4-cell (40 m) camera radius, cleaners 1 cell/step
-# with 1 cell (10 m). Slower boats than in open water: the port has a 3-knot limit. Ports
+# Paper fleet: scouts 2 cells/step with a 4-cell vision radius, cleaners 1 cell/step with
+# 1 cell. A camera is fused over the cells it sees whole from near its node
+# (planner.site_grid.fused_radius_cells), so these discs take 51 m and 21 m cameras. Slower boats than in open water: the port has a 3-knot limit. Ports
 # follow ArduPilot SITL's +10 per instance; system ids are unique.
 fleet:
   - {id: scout-1, team: scout, mavlink: "udpin:127.0.0.1:14550", sysid: 1,
-     speed_mps: 1.2, camera_radius_m: 40.0}
+     speed_mps: 1.2, camera_radius_m: 51.0}
   - {id: scout-2, team: scout, mavlink: "udpin:127.0.0.1:14560", sysid: 2,
-     speed_mps: 1.2, camera_radius_m: 40.0}
+     speed_mps: 1.2, camera_radius_m: 51.0}
   - {id: cleaner-1, team: cleaner, mavlink: "udpin:127.0.0.1:14570", sysid: 3,
-     speed_mps: 0.6, camera_radius_m: 10.0}
+     speed_mps: 0.6, camera_radius_m: 21.0}
   - {id: cleaner-2, team: cleaner, mavlink: "udpin:127.0.0.1:14580", sysid: 4,
-     speed_mps: 0.6, camera_radius_m: 10.0}
+     speed_mps: 0.6, camera_radius_m: 21.0}
 
 # 150 steps (the paper's episode); 30 s steps: a scout's 2-cell diagonal is 28.3 m
 # (0.94 m/s), a cleaner's 14.1 m (0.47 m/s), both within the 3-knot limit.

@@ -38,18 +38,20 @@ deploy:
     - [-4.14130, 50.35150]
     - [-4.14200, 50.35150]
 
-# Two fast scouts (paper: 2 cells/step, vision radius 4 cells = 40 m) and two slow
-# cleaners (1 cell/step, radius 1 cell = 10 m). Ports follow ArduPilot SITL's +10 per
-# instance; system ids are unique.
+# Two fast scouts (paper: 2 cells/step, vision radius 4 cells) and two slow cleaners
+# (1 cell/step, radius 1 cell). A camera is fused over the cells it sees whole from near its
+# node (planner.site_grid.fused_radius_cells), so the paper's 4-cell disc takes a 51 m camera
+# and its 1-cell disc a 21 m one. Ports follow ArduPilot SITL's +10 per instance; system
+# ids are unique.
 fleet:
   - {id: scout-1, team: scout, mavlink: "udpin:127.0.0.1:14550", sysid: 1,
-     speed_mps: 1.5, camera_radius_m: 40.0}
+     speed_mps: 1.5, camera_radius_m: 51.0}
   - {id: scout-2, team: scout, mavlink: "udpin:127.0.0.1:14560", sysid: 2,
-     speed_mps: 1.5, camera_radius_m: 40.0}
+     speed_mps: 1.5, camera_radius_m: 51.0}
   - {id: cleaner-1, team: cleaner, mavlink: "udpin:127.0.0.1:14570", sysid: 3,
-     speed_mps: 0.8, camera_radius_m: 10.0}
+     speed_mps: 0.8, camera_radius_m: 21.0}
   - {id: cleaner-2, team: cleaner, mavlink: "udpin:127.0.0.1:14580", sysid: 4,
-     speed_mps: 0.8, camera_radius_m: 10.0}
+     speed_mps: 0.8, camera_radius_m: 21.0}
 
 # 150 steps (the paper's episode); 30 s lets a scout cover a 2-cell diagonal (28 m) at 1.5 m/s.
 mission:

@@ -42,6 +42,7 @@ from .messages import FleetMsg, GridInfo, ModelMsg, PlanMsg, PlanTarget, Run, Ve
 from .mission_log import MissionLog
 from .mission_state import MissionState, MissionStateError, model_digest
 from .site import Site
+from .site_grid import ARRIVAL_CELLS
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +63,7 @@ class MissionOptions:
 
     speedup: float = 1.0
     steps: int | None = None  # default: the site's mission length
-    arrive_fraction: float = 0.35  # a boat has arrived within this share of a cell
+    arrive_fraction: float = ARRIVAL_CELLS  # a boat has arrived within this share of a cell
     connect_timeout_s: float = 30.0  # wall seconds to hear every boat
     ready_timeout_s: float = 120.0  # autopilot seconds until each boat can arm
     poll_s: float = 0.02  # wall seconds between arrival checks

@@ -18,9 +18,12 @@ The grid (:class:`SiteGrid`) is laid north-up in the UTM zone of the area's cent
 degrees inside a zone); cell edges are ``s`` UTM metres, i.e. ``s`` ground metres within the
 UTM scale error (at most ~0.1 % inside a zone).
 
-Vision radii are kept as floats in cells (``camera_radius_m / cell_size_m``, not rounded, only
-cleaned to 9 decimals so that 0.3 / 0.1 is 3.0). The simulator's disc holds the offsets with
-``dr^2 + dc^2 <= r^2``, so a radius that is a whole number of cells gives the paper's discs.
+Vision radii are kept as floats in cells (not rounded, only cleaned to 9 decimals so that
+0.3 / 0.1 is 3.0): a camera's frames are fused over the disc of cells it sees whole from
+anywhere near its node, ``camera_radius_m / cell_size_m`` less the arrival radius (0.35 cells)
+and half a cell's diagonal (:func:`planner.site_grid.fused_radius_cells`). The simulator's
+disc holds the offsets with ``dr^2 + dc^2 <= r^2``: the paper's 4-cell disc needs a camera
+that reaches 5.06 cells (51 m on 10 m cells), its 1-cell disc 2.06 cells (21 m).
 """
 from __future__ import annotations
 
@@ -44,7 +47,15 @@ from sim.config import Fleet
 from sim.grid import Grid
 from sim.team import TEAM_LABELS, Team, TeamName
 
-from .site_grid import AreaFence, SiteGrid, grid_shape, map_coords, metres_to_cells, utm_epsg
+from .site_grid import (
+    AreaFence,
+    SiteGrid,
+    fused_radius_cells,
+    grid_shape,
+    map_coords,
+    metres_to_cells,
+    utm_epsg,
+)
 from .site_memory import (
     MEMORY_LIMIT_ENV,
     MemoryEstimate,
@@ -498,7 +509,7 @@ def _vehicles(config: SiteConfig, geo: SiteGrid) -> tuple[Vehicle, ...]:
             speed_mps=v.speed_mps,
             camera_radius_m=v.camera_radius_m,
             cells_per_step=v.cells_per_step or DEFAULT_CELLS_PER_STEP[v.team],
-            radius_cells=geo.metres_to_cells(v.camera_radius_m),
+            radius_cells=fused_radius_cells(v.camera_radius_m, geo.cell_size_m),
         )
         for i, v in enumerate(ordered)
     )

@@ -76,6 +76,30 @@ def metres_to_cells(metres: float, cell_size_m: float) -> float:
     return round(float(metres) / float(cell_size_m), 9)
 
 
+ARRIVAL_CELLS = 0.35
+"""How far from its node's centre a boat that has arrived may be, in cells (the mission's
+arrival radius: ``MissionOptions.arrive_fraction``)."""
+HALF_DIAGONAL_CELLS = math.sqrt(0.5)  # from a cell's centre to its corners
+
+
+def fused_radius_cells(camera_radius_m: float, cell_size_m: float) -> float:
+    """The vision radius the planner fuses a camera's frames over, in cells: the largest disc
+    (offsets with dr^2 + dc^2 <= r^2) each of whose cells the camera sees whole from anywhere
+    within ARRIVAL_CELLS of the node's centre, i.e. the camera's reach less the boat's offset
+    and half a cell's diagonal (0 at least: the boat's own node).
+
+    Why not the reach itself: the shared model takes a fused cell as seen, so a cell the camera
+    sees only in part would be marked seen and empty while items lie in its far corners (on
+    Plymouth, a 40 m camera fused over 4-cell discs lost ~20 PTC points to such cells)."""
+    reach = metres_to_cells(camera_radius_m, cell_size_m)
+    return max(0.0, round(reach - ARRIVAL_CELLS - HALF_DIAGONAL_CELLS, 9))
+
+
+def camera_reach_m(radius_cells: float, cell_size_m: float) -> float:
+    """The camera reach (m) whose fused disc (:func:`fused_radius_cells`) has this radius."""
+    return (float(radius_cells) + ARRIVAL_CELLS + HALF_DIAGONAL_CELLS) * float(cell_size_m)
+
+
 def grid_shape(bounds_utm: tuple[float, float, float, float], cell_size_m: float) -> tuple[int, int]:
     """(H, W) cells covering a UTM bounding box (at least 2 x 2, as sim.grid.Grid needs)."""
     minx, miny, maxx, maxy = bounds_utm

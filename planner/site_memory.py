@@ -136,12 +136,12 @@ class MemoryEstimate:
 
 def estimate_memory(measures: SiteMeasures, cell_size_m: float) -> MemoryEstimate:
     """The memory a site takes at ``cell_size_m``, table by table; allocates nothing big."""
-    from .site_grid import grid_shape, metres_to_cells  # the loader's own rules (no import cycle)
+    from .site_grid import fused_radius_cells, grid_shape  # the loader's rules (no import cycle)
 
     h, w = grid_shape(measures.bounds_utm, cell_size_m)
     n = h * w
     n_water = min(n, max(1, round(measures.water_m2 / cell_size_m**2)))
-    radii = [metres_to_cells(r, cell_size_m) for r in measures.camera_radius_m]
+    radii = [fused_radius_cells(r, cell_size_m) for r in measures.camera_radius_m]
     n_agents = len(radii)
     parts: dict[str, int] = {}
     scratch: dict[str, int] = {}
@@ -274,6 +274,8 @@ def map_memory(grid: Grid, world: WorldConfig, n_envs: int = 1) -> MemoryEstimat
     counted; the sailing-distance table is not (whether one is built depends on the policy)."""
     from scipy.ndimage import binary_dilation, distance_transform_edt
 
+    from .site_grid import camera_reach_m
+
     mask = grid.mask
     h, w = mask.shape
     land = ~mask
@@ -282,8 +284,8 @@ def map_memory(grid: Grid, world: WorldConfig, n_envs: int = 1) -> MemoryEstimat
     measures = SiteMeasures(
         bounds_utm=(0.0, 0.0, float(w), float(h)), water_m2=float(mask.sum()),
         shore_m=float(shore_cells), inland_m=inland,
-        camera_radius_m=(world.scout_radius,) * world.n_scouts
-        + (world.cleaner_radius,) * world.n_cleaners,
+        camera_radius_m=(camera_reach_m(world.scout_radius, 1.0),) * world.n_scouts
+        + (camera_reach_m(world.cleaner_radius, 1.0),) * world.n_cleaners,
         cells_per_step=(world.scout_speed,) * world.n_scouts
         + (world.cleaner_speed,) * world.n_cleaners,
         dddql=True)

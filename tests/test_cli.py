@@ -161,7 +161,8 @@ def test_train_on_a_site_takes_its_grid_and_fleet(tmp_path, capsys) -> None:
                      "--envs", "2", "--buffer", "1000", "--eval-episodes", "2"]) == 0
     config = json.loads((run / "config.json").read_text())
     assert config["map"] == str(site)
-    assert config["world"] | {"n_scouts": 2, "n_cleaners": 2, "scout_radius": 4.0} == config["world"]
+    # 51 m cameras fused over the paper's 4-cell discs (planner.site_grid.fused_radius_cells)
+    assert config["world"] | {"n_scouts": 2, "n_cleaners": 2, "scout_radius": 4.042893219} == config["world"]
     assert json.loads((run / "best.json").read_text())["grid"] == "plymouth-sound"
     for argv, says in ((["--map", "m.csv", "--site", str(site)], "not both"),
                        ([], "give --map"), (["--map", "generated:0"], "N >= 1")):
@@ -173,7 +174,7 @@ def test_eval_on_a_site_takes_its_grid_fleet_and_mission_length(tmp_path, capsys
     shipped = Path(__file__).parents[1] / "field_configs" / "plymouth_sound.yaml"
     # a third scout, so the site's fleet (3 + 2) differs from the paper's world (2 + 2)
     extra = ('  - {id: scout-3, team: scout, mavlink: "udpin:127.0.0.1:14590", sysid: 5,\n'
-             '     speed_mps: 1.5, camera_radius_m: 40.0}\n')
+             '     speed_mps: 1.5, camera_radius_m: 51.0}\n')
     text = shipped.read_text().replace("  - {id: cleaner-1,", extra + "  - {id: cleaner-1,", 1)
     site = tmp_path / "three_scouts.yaml"
     site.write_text(text.replace("steps: 150", "steps: 12"))

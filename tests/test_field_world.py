@@ -110,6 +110,35 @@ def test_detections_within_radius_and_near_truth(site):
     assert blind.detect(lat, lon, 40.0, np.random.default_rng(1)) == []
 
 
+def disc_corner_items(centre: np.ndarray, radius: float) -> np.ndarray:
+    """(K, 2) items at the four far corners (just inside) of every cell of a disc."""
+    r = int(np.floor(radius))
+    offsets = [(dr, dc) for dr in range(-r, r + 1) for dc in range(-r, r + 1)
+               if dr * dr + dc * dc <= radius * radius]
+    corners = np.array([(a, b) for a in (-0.499, 0.499) for b in (-0.499, 0.499)])
+    return np.array([centre + off + c for off in offsets for c in corners])
+
+
+@pytest.mark.parametrize("team", ["scout", "cleaner"])
+def test_a_camera_sees_every_item_of_the_cells_it_is_fused_over(site, team):
+    from planner.site_grid import ARRIVAL_CELLS
+
+    vehicle = next(v for v in site.vehicles if v.team == team)
+    w = world(site, seed=3, position_noise_m=0.0)
+    node = np.array([31.0, 23.0])  # open water, a disc's width from every shore
+    snapshot = w.snapshot()
+    for angle in np.linspace(0, 2 * np.pi, 8, endpoint=False):  # the boat anywhere it "arrived"
+        boat = node + ARRIVAL_CELLS * np.array([np.cos(angle), np.sin(angle)])
+        lat, lon = w.cell_to_latlon(boat[0], boat[1])
+        for radius, all_seen in ((vehicle.radius_cells, True),  # the disc the planner fuses
+                                 (vehicle.camera_radius_m / site.cell_size_m, False)):  # reach
+            items = disc_corner_items(node, radius)
+            w.restore({**snapshot, "pos": items, "alive": np.ones(len(items), bool),
+                       "fluct": np.zeros((snapshot["fluct"].shape[0], len(items), 2))})
+            seen = len(w.detect(lat, lon, vehicle.camera_radius_m, np.random.default_rng(0)))
+            assert (seen == len(items)) is all_seen, (team, angle, radius, seen, len(items))
+
+
 def test_cleaner_collects_items_under_it(site):
     w = world(site, seed=3)
     target = w.item_cells()[0]

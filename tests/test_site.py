@@ -83,7 +83,8 @@ def test_minimal_site_loads_with_scouts_first(minimal: Site) -> None:
     fleet = minimal.fleet()
     assert fleet.team.tolist() == [SCOUT, SCOUT, CLEANER, CLEANER]
     assert fleet.speed.tolist() == [2, 3, 1, 1]  # paper defaults, scout-b overrides
-    assert fleet.radius.tolist() == [4.0, 3.5, 1.0, 1.0]  # camera metres / 10 m cells
+    # cameras of 40, 35, 10 and 10 m on 10 m cells, less the arrival radius and half a diagonal
+    assert fleet.radius.tolist() == pytest.approx([2.942893219, 2.442893219, 0.0, 0.0])
     assert minimal.vehicle("cleaner-a").sysid == 3 and minimal.vehicle("cleaner-a").index == 2
     assert minimal.step_timeout_s == 60.0  # default: twice the step
     assert minimal.key_prefix == "trashfleet/test-basin"

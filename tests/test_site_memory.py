@@ -119,7 +119,7 @@ def test_wide_camera_on_metre_cells_is_refused_fast(tmp_path: Path) -> None:
     assert problem.line == text.splitlines().index("    camera_radius_m: 40.0") + 1
     message = problem.message
     assert "vision discs" in message and "GiB" in message and "over the 2.0 GiB limit" in message
-    assert "5,025-cell disc" in message  # what the table is made of
+    assert "4,749-cell disc" in message  # what the table is made of (radius 40 - 1.06 cells)
     assert "camera_radius_m <= " in message and "cell_size_m >= " in message
     assert "(now 1)" in message and "a smaller area" in message
 
