@@ -1,8 +1,9 @@
 """The planner's decision step, free of I/O: positions and detections in, one target per boat out.
 
 Boat positions snap to grid nodes (the nearest water cell), the latest camera frame of every
-boat is fused into the shared belief (the same model/coverage/trail code as the simulator),
-the team policies choose one allowed move per boat through the shared conflict masking, and
+boat is fused into the shared belief (the same model/coverage/trail code as the simulator;
+an item that two boats' frames both show counts once: each cell as many items as the boat
+that saw most there), the team policies choose one allowed move per boat through the shared conflict masking, and
 the target nodes become lat/lon waypoints. A target outside the water area is never handed
 out (the boat holds instead), and lost boats neither move nor block a node.
 
@@ -43,6 +44,18 @@ class StepPlan:
     rejected: Counter = field(default_factory=Counter)
     refused_targets: list[int] = field(default_factory=list)
     blocked: list[tuple[int, int, int]] = field(default_factory=list)  # (agent, cell, target)
+
+
+def most_seen_by_one_boat(cells: np.ndarray, boats: np.ndarray) -> np.ndarray:
+    """Flat item cells -> each cell repeated as often as the one boat that reported most items
+    in it. Boats whose discs overlap see the same items and the model counts every item it is
+    given, so adding their reports would count an item once per boat that saw it."""
+    if cells.size == 0:
+        return cells
+    pairs, counts = np.unique(np.stack([cells, boats]), axis=1, return_counts=True)
+    most = np.zeros(int(pairs[0].max()) + 1, np.int64)
+    np.maximum.at(most, pairs[0], counts)
+    return np.repeat(np.arange(len(most)), most)
 
 
 class PlannerCore:
@@ -86,9 +99,12 @@ class PlannerCore:
         return cells.astype(np.int64)
 
     def item_cells(self, frames: dict[int, list[Detection]]) -> tuple[np.ndarray, int, Counter]:
-        """Cells of the trusted detections of every boat's latest frame, and what was rejected."""
-        points = np.array([(d.lat, d.lon, d.confidence) for ds in frames.values() for d in ds],
-                          float).reshape(-1, 3)
+        """Cells of the trusted detections of every boat's latest frame, each cell as often as
+        the boat that saw most items there; how many detections were trusted; what was
+        rejected."""
+        per_boat = [(agent, d) for agent, ds in frames.items() for d in ds]
+        points = np.array([(d.lat, d.lon, d.confidence) for _, d in per_boat], float).reshape(-1, 3)
+        boats = np.array([agent for agent, _ in per_boat], np.int64)
         rejected: Counter = Counter()
         if len(points) == 0:
             return np.zeros(0, np.int64), 0, rejected
@@ -103,7 +119,7 @@ class PlannerCore:
                          "outside water area": int((trusted & ~inside).sum())})
         rejected = Counter({k: v for k, v in rejected.items() if v})
         cells = rows[inside] * self.grid.shape[1] + cols[inside]
-        return cells.astype(np.int64), int(inside.sum()), rejected
+        return most_seen_by_one_boat(cells.astype(np.int64), boats[inside]), int(inside.sum()), rejected
 
     def plan(self, latlon: np.ndarray, present: np.ndarray, frames: dict[int, list[Detection]]) -> StepPlan:
         """One step: fuse, decide, and turn moves into waypoints.

@@ -436,6 +436,31 @@ def test_a_move_a_boat_could_not_sail_is_not_offered_to_it_again(pond) -> None:
     assert third.blocked == []
 
 
+def test_an_item_two_boats_see_is_counted_once_in_the_model(pond) -> None:
+    """Scouts side by side, discs overlapping: both frames show the same items; the model
+    holds each cell's largest count over the boats, not their sum."""
+    import numpy as np
+
+    from planner.core import PlannerCore
+    from policies.greedy import GreedyPolicy
+    from sim.detection import Detection
+
+    core = PlannerCore(pond, GreedyPolicy(seed=0))
+    w = core.grid.shape[1]
+    start = np.array([pond.geo.cell_to_latlon(*divmod(int(c), w))
+                      for c in core.snap(_deploy_latlon(pond))], float)
+    one, two = core.snap(start)[:2]  # two scouts on neighbouring nodes
+    target = int(two) - w  # the cell north of the second: in both discs
+    assert core.grid.mask_flat[target] and abs(int(one) - int(two)) == 1
+    lat, lon = pond.geo.cell_to_latlon(*divmod(target, w))
+    item = Detection(float(lat), float(lon), 0.9)
+    frames = {0: [item, item], 1: [item], 2: [], 3: []}  # scout 0 sees two items there
+    plan = core.plan(start, np.ones(len(pond.vehicles), bool), frames)
+    assert plan.accepted == 3  # every trusted detection is accepted ...
+    assert int(core.belief.model[0, target]) == 2  # ... and the cell holds the larger count
+    assert int(core.belief.model[0, :-1].sum()) == 2
+
+
 def _deploy_latlon(site):
     import numpy as np
 
