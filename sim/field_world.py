@@ -290,15 +290,29 @@ class FieldWorld:
         return [Detection(float(a), float(o), float(c)) for a, o, c in zip(lat, lon, conf, strict=True)]
 
     def collect(self, boat_lat: float, boat_lon: float, radius_m: float | None = None) -> int:
-        """Remove the live items within ``radius_m`` (default half a cell) of a cleaner.
+        """Remove the live items in the cleaner's cell (the cell :meth:`counts` puts them in),
+        or within ``radius_m`` of it when given.
+
+        A cell, not a circle, by default: docs/world.md's cleaner collects its node's trash, and
+        items the shore pushes back sit on the cell's edge, where a half-cell circle round a
+        boat at the node misses them (cleaners held on such cells for 45 steps, collecting
+        nothing).
 
         Returns:
             how many items were collected.
         """
-        radius = self.cell_size_m / 2 if radius_m is None else float(radius_m)
-        idx, _ = self._within(boat_lat, boat_lon, radius)
+        if radius_m is None:
+            idx = self._in_cell_of(boat_lat, boat_lon)
+        else:
+            idx, _ = self._within(boat_lat, boat_lon, float(radius_m))
         self._alive[idx] = False
         return len(idx)
+
+    def _in_cell_of(self, lat: float, lon: float) -> np.ndarray:
+        """Indices of the live items in the cell that holds (lat, lon)."""
+        boat = np.rint(self.latlon_to_cell(lat, lon))
+        live = np.flatnonzero(self._alive)
+        return live[(np.rint(self._pos[live]) == boat).all(axis=1)]
 
     def _within(self, lat: float, lon: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Indices of live items within ``radius_m`` of (lat, lon), and their distances (m)."""

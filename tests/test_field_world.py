@@ -152,6 +152,22 @@ def test_cleaner_collects_items_under_it(site):
     assert far == w.total - got and w.remaining == 0 and w.counts().sum() == 0
 
 
+def test_a_cleaner_collects_its_whole_cell_and_nothing_beyond(site):
+    """Corners and edges of the cleaner's cell (where the shore leaves pushed-back items) are
+    collected from the node's centre; the neighbouring cell's items are not."""
+    w = world(site, seed=3)
+    snapshot = w.snapshot()
+    node = np.array([31.0, 23.0])
+    mine = node + np.array([[0.49, 0.49], [-0.49, 0.49], [0.49, -0.49], [-0.49, -0.49], [0.0, 0.49]])
+    beyond = node + np.array([[0.51, 0.0], [0.0, -0.51], [1.0, 1.0]])
+    items = np.concatenate([mine, beyond])
+    w.restore({**snapshot, "pos": items, "alive": np.ones(len(items), bool),
+               "fluct": np.zeros((snapshot["fluct"].shape[0], len(items), 2))})
+    lat, lon = w.cell_to_latlon(node[0] + 0.2, node[1] - 0.2)  # the boat a little off its node
+    assert w.collect(lat, lon) == len(mine)
+    np.testing.assert_allclose(w.item_cells(), beyond)
+
+
 def test_determinism_by_seed(site):
     runs = []
     for seed in (21, 21, 22):
