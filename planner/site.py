@@ -135,8 +135,9 @@ class Site:
 
     @cached_property
     def grid(self) -> Grid:
-        """The simulator grid (mask, name, deployment cells), as the training env uses."""
-        return self.geo.grid(self.deploy_cells)
+        """The simulator grid (mask, name, deployment cells, the moves of this fleet's speeds
+        that the water's shape closes), as the training env uses."""
+        return self.geo.grid(self.deploy_cells, speeds=[v.cells_per_step for v in self.vehicles])
 
     def fleet(self) -> Fleet:
         """The simulator fleet, scouts first; ``vehicle_ids[i]`` names agent ``i``."""

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from functools import cached_property
 from typing import Any
 
@@ -221,10 +222,31 @@ class SiteGrid:
     def _water_centres(self) -> tuple[np.ndarray, np.ndarray]:
         return self.cell_to_utm(self._water_cells[:, 0], self._water_cells[:, 1])
 
-    def grid(self, deploy_cells: np.ndarray | None = None) -> Grid:
-        """The simulator's :class:`sim.grid.Grid` for this mask."""
+    def grid(self, deploy_cells: np.ndarray | None = None, speeds: Sequence[int] = (1, 2)) -> Grid:
+        """The simulator's :class:`sim.grid.Grid` for this mask, without the moves of these
+        speeds (cells per step) that :meth:`closed_moves` finds."""
         deploy = np.zeros((0, 2), np.int64) if deploy_cells is None else deploy_cells
-        return Grid(mask=self.mask, name=self.name, deploy_cells=deploy)
+        by_mask = Grid(mask=self.mask, name=self.name, deploy_cells=deploy)
+        return Grid(mask=self.mask, name=self.name, deploy_cells=deploy,
+                    closed_moves=self.closed_moves(by_mask, speeds))
+
+    def closed_moves(self, grid: Grid, speeds: Sequence[int]) -> np.ndarray:
+        """(K, 3) (flat cell, speed, action): the moves ``grid``'s mask allows whose straight
+        track from centre to centre leaves the water, across a pontoon thinner than a cell or
+        a corner of the shore. A boat sent on one is stopped by its fence (or hits the pontoon
+        where the fence is off); the mask alone cannot tell, as it sees only cell centres."""
+        w = self.shape[1]
+        shapely.prepare(self.water_utm)
+        closed = [np.zeros((0, 3), np.int64)]
+        for speed in sorted(set(speeds)):
+            table = grid.move_table(speed)
+            cells, actions = np.nonzero(table >= 0)
+            start = np.stack(self.cell_to_utm(*np.divmod(cells, w)), axis=-1)
+            end = np.stack(self.cell_to_utm(*np.divmod(table[cells, actions], w)), axis=-1)
+            leaves = ~shapely.contains(self.water_utm, shapely.linestrings(np.stack([start, end], axis=1)))
+            closed.append(np.stack([cells[leaves], np.full(int(leaves.sum()), speed),
+                                    actions[leaves]], axis=1).astype(np.int64))
+        return np.concatenate(closed)
 
 
 def _rings(geom: BaseGeometry, interiors: bool) -> list[list[tuple[float, float]]]:

@@ -194,5 +194,5 @@ def export_site_grid(site: Site, csv_path: str | Path) -> Path:
     """Write the site's grid and deployment cells as a map for ``trashfleet train``/``eval``."""
     from sim.grid import save_grid
 
-    return save_grid(site.geo.grid(site.deploy_cells), csv_path, site=str(site.path),
+    return save_grid(site.grid, csv_path, site=str(site.path),
                      cell_size_m=site.cell_size_m)

@@ -36,11 +36,15 @@ class Grid:
         mask: (H, W) bool, True where a vehicle may sail.
         name: a label for reports.
         deploy_cells: (n, 2) int start cells; at reset agents get a random subset/permutation.
+        closed_moves: (K, 3) int (flat cell, speed, action): moves the mask allows that the
+            water's true shape does not (a pier thinner than a cell between two water cells,
+            a corner of land a diagonal cuts); no move table offers them.
     """
 
     mask: np.ndarray
     name: str = "grid"
     deploy_cells: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    closed_moves: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.int64))
 
     def __post_init__(self) -> None:
         mask = np.asarray(self.mask).astype(bool)
@@ -55,6 +59,14 @@ class Grid:
             if not (0 <= r < mask.shape[0] and 0 <= c < mask.shape[1]) or not mask[r, c]:
                 raise MapError(f"deployment cell ({r}, {c}) of '{self.name}' is not a water cell")
         object.__setattr__(self, "deploy_cells", deploy)
+        closed = np.asarray(self.closed_moves, dtype=np.int64).reshape(-1, 3)
+        bad = (closed[:, 0] < 0) | (closed[:, 0] >= mask.size) | (closed[:, 1] < 1) \
+            | (closed[:, 2] < 0) | (closed[:, 2] >= N_ACTIONS)
+        if bad.any():
+            raise MapError(f"closed move {closed[bad][0].tolist()} of '{self.name}': expected "
+                           f"(flat cell < {mask.size}, speed >= 1, action < {N_ACTIONS})")
+        closed.setflags(write=False)
+        object.__setattr__(self, "closed_moves", closed)
 
     # -- shape -----------------------------------------------------------------------------
     @property
@@ -94,13 +106,17 @@ class Grid:
         """(n_cells, 8) flat target of each action, or -1 where the move is invalid.
 
         A move of ``speed`` cells is valid when every cell it passes over and its target are
-        water and on the map (a scout cannot hop over a strip of land); with
-        ``hop_over_land`` (the authors' code) only the target must be water and on the map.
+        water and on the map (a scout cannot hop over a strip of land) and it is not one of
+        ``closed_moves``; with ``hop_over_land`` (the authors' code) only the target must be
+        water and on the map.
         """
         cache = self.__dict__.setdefault("_move_cache", {})
         key = (speed, hop_over_land and speed > 1)
         if key not in cache:
-            cache[key] = _build_move_table(self.mask, speed, hop_over_land)
+            table = _build_move_table(self.mask, speed, hop_over_land)
+            closed = self.closed_moves[self.closed_moves[:, 1] == speed]
+            table[closed[:, 0], closed[:, 2]] = -1
+            cache[key] = table
         return cache[key]
 
     # -- vision ------------------------------------------------------------------------------

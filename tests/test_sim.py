@@ -110,6 +110,23 @@ def test_one_episode_pick_best_chooses_as_the_batched_one_with_the_same_draws():
         assert one[0] == STAY if not allowed.any() else allowed[0, one[0]]
 
 
+def test_closed_moves_are_offered_by_no_move_table():
+    """A grid's closed moves (a pier thinner than a cell) leave its tables, at their speed only;
+    one naming a cell or action that does not exist is refused."""
+    from sim.grid import Grid, MapError
+
+    open_grid = grid_from_text(STRIP)
+    w = open_grid.shape[1]
+    closed = Grid(mask=open_grid.mask, name="strip", closed_moves=[[0, 1, 2], [0, 2, 1]])
+    assert open_grid.move_table(1)[0, 2] == 1 and closed.move_table(1)[0, 2] == -1
+    assert open_grid.move_table(2)[0, 1] == 2 * w + 2 and closed.move_table(2)[0, 1] == -1
+    assert closed.move_table(2)[0, 2] == 2  # the same cell's other moves stay
+    assert closed.move_table(1)[0, 1] == open_grid.move_table(1)[0, 1]
+    for bad in ([99, 1, 0], [0, 0, 0], [0, 1, 8]):
+        with pytest.raises(MapError, match="closed move"):
+            Grid(mask=open_grid.mask, closed_moves=[bad])
+
+
 def test_move_directions_follow_spec_angles():
     grid = grid_from_text(".....\n.....\n.....\n.....\n.....")
     table = grid.move_table(1)

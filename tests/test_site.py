@@ -121,6 +121,31 @@ def test_site_grid_is_the_simulator_grid(minimal: Site) -> None:
     assert not grid.mask[minimal.geo.latlon_to_cell(50.34865, -4.14460)]
 
 
+def test_a_site_grid_offers_no_move_whose_track_leaves_the_water(marina: Site) -> None:
+    """Antibes' pontoons are thinner than its 10 m cells: the mask alone would send boats
+    straight across them. Every move the grid offers runs over water; the closed ones do not."""
+    import shapely
+
+    grid, geo, w = marina.grid, marina.geo, marina.grid.shape[1]
+    water = geo.water_utm
+
+    def tracks(cells: np.ndarray, targets: np.ndarray):
+        start = np.stack(geo.cell_to_utm(*np.divmod(cells, w)), axis=-1)
+        end = np.stack(geo.cell_to_utm(*np.divmod(targets, w)), axis=-1)
+        return shapely.linestrings(np.stack([start, end], axis=1))
+
+    closed = grid.closed_moves
+    assert len(closed) > 20 and set(closed[:, 1]) == {1, 2}  # cleaners' and scouts' moves
+    for speed in (1, 2):
+        table = grid.move_table(speed)
+        cells, actions = np.nonzero(table >= 0)
+        assert shapely.contains(water, tracks(cells, table[cells, actions])).all()
+        shut = closed[closed[:, 1] == speed]
+        assert (table[shut[:, 0], shut[:, 2]] == -1).all()
+        by_mask = Grid(mask=grid.mask).move_table(speed)[shut[:, 0], shut[:, 2]]
+        assert (by_mask >= 0).all() and not shapely.contains(water, tracks(shut[:, 0], by_mask)).any()
+
+
 def test_slow_vehicle_gets_a_warning(tmp_path: Path) -> None:
     text = MINIMAL.replace("speed_mps: 1.5", "speed_mps: 0.2", 1)
     site = load_site(write(tmp_path, text))

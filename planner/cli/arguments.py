@@ -112,7 +112,7 @@ def load_map_or_site(path: str) -> tuple[Any, dict[str, Any]]:
     mission length (none for a CSV map)."""
     if path.endswith(SITE_SUFFIXES):
         site = load_site(path)
-        return site.geo.grid(site.deploy_cells), site_fleet_world(site)
+        return site.grid, site_fleet_world(site)
     return load_map(path), {}
 
 

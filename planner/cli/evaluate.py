@@ -301,7 +301,7 @@ def suite_maps(paper_dir: Path) -> list[Any]:
             maps.append(SuiteMap("paper", load_grid(paper_dir / name)))
     for path in shipped_sites():
         site = load_site(path)
-        maps.append(SuiteMap("sites", site.geo.grid(site.deploy_cells)))
+        maps.append(SuiteMap("sites", site.grid))
     return maps
 
 

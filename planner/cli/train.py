@@ -103,7 +103,7 @@ def training_maps(spec: str, run_seed: int) -> tuple[list[Any], dict[str, Any]]:
     for part in files:
         if part.endswith(SITE_SUFFIXES):
             site = load_site(part)
-            grids.append(site.geo.grid(site.deploy_cells))
+            grids.append(site.grid)
             if len(files) == 1 and not generated_count(spec):
                 site_world = site_fleet_world(site)
         else:

@@ -41,7 +41,8 @@ WORKER_SEED_STRIDE = 1000  # actor i trains on run seed + 1000 * (i + 1): its ow
 
 def clean_grid(grid: Grid) -> Grid:
     """The grid without its cached tables (they can be hundreds of MB): what actors receive."""
-    return Grid(mask=grid.mask, name=grid.name, deploy_cells=grid.deploy_cells)
+    return Grid(mask=grid.mask, name=grid.name, deploy_cells=grid.deploy_cells,
+                closed_moves=grid.closed_moves)
 
 
 class RolloutWorker:
