@@ -338,7 +338,8 @@ def load_grid(path: str | Path, name: str | None = None) -> Grid:
     """Load a 0/1 CSV map (1 = water); reads a YAML sidecar of the same stem if present
     (:func:`save_grid` writes both).
 
-    The sidecar may hold ``name`` and ``deploy`` (a list of [row, col]).
+    The sidecar may hold ``name``, ``deploy`` (a list of [row, col]) and ``closed_moves`` (a
+    list of [flat cell, speed, action], see :class:`Grid`).
     """
     path = Path(path)
     if not path.is_file():
@@ -356,16 +357,16 @@ def load_grid(path: str | Path, name: str | None = None) -> Grid:
         r, c = np.argwhere(bad)[0]
         raise MapError(f"map file {path}: cell (row {r}, col {c}) is {float(raw[r, c]):g}; "
                        "expected 0 (land) or 1 (water)")
-    sidecar_name, deploy = _read_sidecar(path.with_suffix(".yaml"))
+    sidecar_name, deploy, closed = _read_sidecar(path.with_suffix(".yaml"))
     label = name or sidecar_name or path.stem
-    return Grid(mask=raw.astype(bool), name=label, deploy_cells=deploy)
+    return Grid(mask=raw.astype(bool), name=label, deploy_cells=deploy, closed_moves=closed)
 
 
-def _read_sidecar(sidecar: Path) -> tuple[str | None, np.ndarray]:
-    """(name or None, deployment cells) from a map's YAML sidecar, if there is one."""
-    deploy = np.zeros((0, 2), np.int64)
+def _read_sidecar(sidecar: Path) -> tuple[str | None, np.ndarray, np.ndarray]:
+    """(name or None, deployment cells, closed moves) from a map's YAML sidecar, if any."""
+    deploy, closed = np.zeros((0, 2), np.int64), np.zeros((0, 3), np.int64)
     if not sidecar.is_file():
-        return None, deploy
+        return None, deploy, closed
     import yaml
 
     try:
@@ -381,7 +382,12 @@ def _read_sidecar(sidecar: Path) -> tuple[str | None, np.ndarray]:
     except (TypeError, ValueError, OverflowError):
         raise MapError(f"map sidecar {sidecar}: deploy must be a list of [row, col] cells, "
                        f"got {meta.get('deploy')!r:.80}") from None
-    return (str(meta["name"]) if "name" in meta else None), deploy
+    try:
+        closed = np.asarray(meta.get("closed_moves", closed), dtype=np.int64).reshape(-1, 3)
+    except (TypeError, ValueError, OverflowError):
+        raise MapError(f"map sidecar {sidecar}: closed_moves must be a list of [flat cell, "
+                       f"speed, action], got {meta.get('closed_moves')!r:.80}") from None
+    return (str(meta["name"]) if "name" in meta else None), deploy, closed
 
 
 def save_grid(grid: Grid, path: str | Path, **meta: object) -> Path:
@@ -396,6 +402,8 @@ def save_grid(grid: Grid, path: str | Path, **meta: object) -> Path:
     sidecar = {"name": grid.name, "map": path.name, "rows": int(grid.shape[0]),
                "cols": int(grid.shape[1]), "water_cells": int(grid.mask.sum()),
                "deploy": grid.deploy_cells.astype(int).tolist(), **meta}
+    if len(grid.closed_moves):
+        sidecar["closed_moves"] = grid.closed_moves.astype(int).tolist()
     path.with_suffix(".yaml").write_text(yaml.safe_dump(sidecar, sort_keys=False))
     return path
 

@@ -571,6 +571,11 @@ def test_a_site_grid_exports_as_a_training_map(tmp_path: Path, minimal: Site) ->
     np.testing.assert_array_equal(grid.mask, minimal.geo.mask)
     np.testing.assert_array_equal(grid.deploy_cells, minimal.deploy_cells)
     assert grid.name == "test-basin" and out.with_suffix(".yaml").is_file()
+    # a harbour with pontoons keeps its closed moves through the file
+    assert cli.main(["site", "export", str(FIELD / "antibes_port_vauban.yaml"), "--out", str(out)]) == 0
+    marina = load_site(FIELD / "antibes_port_vauban.yaml").grid
+    np.testing.assert_array_equal(load_grid(out).closed_moves, marina.closed_moves)
+    np.testing.assert_array_equal(load_grid(out).move_table(2), marina.move_table(2))
 
 
 def test_site_command_fits_the_cli_dispatch_table() -> None:
