@@ -310,9 +310,9 @@ class FieldWorld:
 
     def _in_cell_of(self, lat: float, lon: float) -> np.ndarray:
         """Indices of the live items in the cell that holds (lat, lon)."""
-        boat = np.rint(self.latlon_to_cell(lat, lon))
+        boat = _cell_of(self.latlon_to_cell(lat, lon))
         live = np.flatnonzero(self._alive)
-        return live[(np.rint(self._pos[live]) == boat).all(axis=1)]
+        return live[(_cell_of(self._pos[live]) == boat).all(axis=1)]
 
     def _within(self, lat: float, lon: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Indices of live items within ``radius_m`` of (lat, lon), and their distances (m)."""
@@ -335,7 +335,7 @@ class FieldWorld:
     def counts(self) -> np.ndarray:
         """(H, W) int Y: live items per cell, an item being in cell (rint(row), rint(col))."""
         h, w = self.grid.shape
-        rc = np.rint(self._pos[self._alive]).astype(np.int64)
+        rc = _cell_of(self._pos[self._alive])
         return np.bincount(rc[:, 0] * w + rc[:, 1], minlength=h * w).reshape(h, w)
 
     def item_cells(self) -> np.ndarray:
@@ -382,3 +382,9 @@ class FieldWorld:
     def source(self) -> np.ndarray:
         """(row, col) of this episode's pollution source cell."""
         return self._source.copy()
+
+
+def _cell_of(rc: np.ndarray) -> np.ndarray:
+    """(..., 2) fractional (row, col) -> the (row, col) of the cell holding each point (the
+    nearest cell centre): the one rule for which cell an item, or a boat, is in."""
+    return np.rint(rc).astype(np.int64)

@@ -377,17 +377,24 @@ def _read_sidecar(sidecar: Path) -> tuple[str | None, np.ndarray, np.ndarray]:
     if not isinstance(meta, dict):
         raise MapError(f"map sidecar {sidecar}: expected a mapping (name, deploy), "
                        f"got {type(meta).__name__}")
-    try:
-        deploy = np.asarray(meta.get("deploy", deploy), dtype=np.int64).reshape(-1, 2)
-    except (TypeError, ValueError, OverflowError):
-        raise MapError(f"map sidecar {sidecar}: deploy must be a list of [row, col] cells, "
-                       f"got {meta.get('deploy')!r:.80}") from None
-    try:
-        closed = np.asarray(meta.get("closed_moves", closed), dtype=np.int64).reshape(-1, 3)
-    except (TypeError, ValueError, OverflowError):
-        raise MapError(f"map sidecar {sidecar}: closed_moves must be a list of [flat cell, "
-                       f"speed, action], got {meta.get('closed_moves')!r:.80}") from None
+    deploy = _integer_rows(meta, "deploy", deploy, sidecar, "[row, col] cells")
+    closed = _integer_rows(meta, "closed_moves", closed, sidecar, "[flat cell, speed, action]")
     return (str(meta["name"]) if "name" in meta else None), deploy, closed
+
+
+def _integer_rows(meta: dict, key: str, default: np.ndarray, sidecar: Path, rows: str) -> np.ndarray:
+    """``meta[key]`` as an (n, width) int64 array like ``default``; MapError naming the file and
+    the key for anything else (a fraction too: it would silently name another cell)."""
+    value = meta.get(key, default)
+    try:
+        as_float = np.asarray(value, dtype=float)
+        if not np.all(np.isfinite(as_float)) or np.any(as_float != np.round(as_float)) \
+                or np.any(np.abs(as_float) > 2**62):
+            raise ValueError("not whole numbers")
+        return as_float.astype(np.int64).reshape(-1, default.shape[1])
+    except (TypeError, ValueError, OverflowError):
+        raise MapError(f"map sidecar {sidecar}: {key} must be a list of {rows}, "
+                       f"got {value!r:.80}") from None
 
 
 def save_grid(grid: Grid, path: str | Path, **meta: object) -> Path:
