@@ -4,8 +4,10 @@ Boat positions snap to grid nodes (the nearest water cell), the latest camera fr
 boat is fused into the shared belief (the same model/coverage/trail code as the simulator;
 an item that two boats' frames both show counts once: each cell as many items as the boat
 that saw most there), the team policies choose one allowed move per boat through the shared conflict masking, and
-the target nodes become lat/lon waypoints. A target outside the water area is never handed
-out (the boat holds instead), and lost boats neither move nor block a node.
+the target nodes become lat/lon waypoints. A detection counts where it falls in a water cell of
+the grid (off the grid or over a land cell it is refused as outside the water area). A target
+outside the water area is never handed out (the boat holds instead), and lost boats neither
+move nor block a node.
 
 A move the boat was sent on but could not sail (at the next step it is still on the node it
 left: a pontoon's corner or the fence margin in the way, which the grid does not know) is not
@@ -113,7 +115,10 @@ class PlannerCore:
         trusted = finite & (confidence >= self.min_confidence)
         rows, cols = self.site.geo.latlon_to_cell(np.where(finite, lat, 0.0), np.where(finite, lon, 0.0))
         inside = trusted & (rows >= 0)
-        inside[inside] = np.asarray(self.site.fence.contains(lat[inside], lon[inside]), bool)
+        # a water cell, not the polygon: items pile against piers and quays, where a cell's
+        # water edge and the polygon's differ by metres (and a fix errs by as much); an item
+        # there is still in a cell the model holds and a cleaner collects
+        inside[inside] = self.grid.mask[rows[inside], cols[inside]]
         rejected.update({"not finite": int((~finite).sum()),
                          "low confidence": int((finite & ~trusted).sum()),
                          "outside water area": int((trusted & ~inside).sum())})

@@ -461,6 +461,33 @@ def test_an_item_two_boats_see_is_counted_once_in_the_model(pond) -> None:
     assert int(core.belief.model[0, :-1].sum()) == 2
 
 
+def test_an_item_against_a_pontoon_counts_in_its_water_cell_and_off_water_ones_do_not() -> None:
+    """Items pile against piers. A water cell's edge and the polygon's differ by metres there,
+    so an item in a water cell can lie outside the polygon; it is in the model's cell all the
+    same (refusing it hid every item along Antibes' pontoons from the fleet). Items off the
+    grid or over land cells are still refused."""
+    import numpy as np
+
+    from planner.core import PlannerCore
+    from planner.site import load_site
+    from policies.greedy import GreedyPolicy
+    from sim.detection import Detection
+
+    site = load_site(Path(__file__).parents[1] / "field_configs" / "antibes_port_vauban.yaml")
+    core = PlannerCore(site, GreedyPolicy(seed=0))
+    w = core.grid.shape[1]
+    row, col = 48, 14  # a lane's water cell whose west part is pontoon (the cell west is land)
+    assert core.grid.mask[row, col] and not core.grid.mask[row, col - 1]
+    on_pontoon_side = site.geo.cell_to_latlon(row, col - 0.24)
+    assert not site.fence.contains(*on_pontoon_side)  # outside the polygon, inside the cell
+    land = site.geo.cell_to_latlon(row, col - 1.5)
+    frames = {0: [Detection(*map(float, on_pontoon_side), 0.9), Detection(*map(float, land), 0.9),
+                  Detection(0.0, 0.0, 0.9)]}
+    cells, accepted, rejected = core.item_cells(frames)
+    assert cells.tolist() == [row * w + col] and accepted == 1
+    assert rejected == {"outside water area": 2}
+
+
 def _deploy_latlon(site):
     import numpy as np
 
