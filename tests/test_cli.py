@@ -345,3 +345,14 @@ def test_sim_on_an_endpoint_off_loopback_is_a_site_error_or_one_line(tmp_path, c
                      "--no-progress", "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("trashfleet sim: error: Zenoh:"), err
+
+
+def test_eval_no_escape_scores_the_networks_alone_and_says_so(tiny_map, tmp_path) -> None:
+    out = tmp_path / "res.json"
+    argv = ["eval", "--map", str(tiny_map), "--policy", "dddql", "--checkpoint",
+            "scenario_A_greedy-guided", "--episodes", "2", "--set", "episode_length=5",
+            "--out", str(out), "--no-progress"]
+    assert cli.main(argv) == 0
+    assert json.loads(out.read_text())["policies"] == ["dddql:scenario_A_greedy-guided"]
+    assert cli.main([*argv, "--no-escape"]) == 0
+    assert json.loads(out.read_text())["policies"] == ["dddql:scenario_A_greedy-guided (no escape)"]

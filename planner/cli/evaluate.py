@@ -32,6 +32,9 @@ def _eval_arguments(parser: argparse.ArgumentParser) -> None:
         help="DDDQL checkpoint (path or shipped name) for --policy dddql/all (repeatable; "
         "default: the shipped ones trained on this map)",
     )
+    parser.add_argument("--no-escape", action="store_true",
+                        help="DDDQL fleets decide by their networks alone, without the loop "
+                        "escape (policies/escape.py), as the fleets were scored before it")
     parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes (100)")
     parser.add_argument("--seed", type=int, default=3, help="evaluation seed (3)")
     parser.add_argument("--batch", type=int, help="episodes stepped together (default: all)")
@@ -48,26 +51,27 @@ def _eval_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _eval_policies(name: str, checkpoints: list[str], grid_name: str) -> list[Any]:
+def _eval_policies(name: str, checkpoints: list[str], grid_name: str, escape: bool = True) -> list[Any]:
     """Policy names and DDDQL checkpoint factories to evaluate, in table order."""
     from policies.registry import policy_names
 
     known = policy_names()
     if name not in (*known, "all", "dddql"):
         raise CliError(f"unknown policy '{name}'; expected one of {[*known, 'dddql']} or 'all'")
-    learned = _checkpoint_factories(checkpoints, grid_name) if name in ("all", "dddql") else []
+    learned = (_checkpoint_factories(checkpoints, grid_name, escape)
+               if name in ("all", "dddql") else [])
     if name == "dddql" and not learned:
         raise CliError(f"no DDDQL checkpoint for '{grid_name}': give --checkpoint PATH|NAME")
     return [*learned, *known] if name == "all" else learned or [name]
 
 
-def _checkpoint_factories(checkpoints: list[str], grid_name: str) -> list[Any]:
+def _checkpoint_factories(checkpoints: list[str], grid_name: str, escape: bool = True) -> list[Any]:
     from policies.dddql.checkpoint import CheckpointError
     from policies.dddql.policy import CheckpointPolicyFactory, checkpoints_for_grid
 
     try:
         names = checkpoints or checkpoints_for_grid(grid_name)
-        return [CheckpointPolicyFactory(c) for c in names]
+        return [CheckpointPolicyFactory(c, escape) for c in names]
     except CheckpointError as exc:
         raise CliError(str(exc)) from None
 
@@ -102,7 +106,7 @@ def _run_eval(args: argparse.Namespace) -> int:
         raise CliError("give --map CSV|SITE.yaml (or --suite heldout)")
     grid, site_world = load_map_or_site(args.map)
     config = world_config(args, base=site_world)
-    names = _eval_policies(args.policy, args.checkpoint, grid.name)
+    names = _eval_policies(args.policy, args.checkpoint, grid.name, not args.no_escape)
     _check_eval_inputs(args, grid, config)
     results = []
     with _progress(not args.no_progress) as bar:
@@ -121,7 +125,7 @@ def _run_eval(args: argparse.Namespace) -> int:
             )
     reference = paper_rows(grid.name)
     _print_table(grid.name, results, reference)
-    out = Path(args.out or f"results/{Path(args.map).stem}_{args.policy}.json")
+    out = Path(args.out or f"results/{Path(args.map).stem}_{_policy_label(args)}.json")
     _write_results(out, args, grid.name, results, reference)
     print(f"results: {out}")
     if args.plot:
@@ -274,7 +278,7 @@ def _suite_policy(args: argparse.Namespace) -> Any:
     if args.policy == "dddql" or args.checkpoint:
         if len(args.checkpoint) != 1:
             raise CliError("the suite compares one policy: give one --checkpoint PATH|NAME")
-        return _checkpoint_factories(args.checkpoint, "")[0]
+        return _checkpoint_factories(args.checkpoint, "", not args.no_escape)[0]
     from policies.registry import policy_names
 
     if args.policy not in policy_names():
@@ -284,7 +288,10 @@ def _suite_policy(args: argparse.Namespace) -> Any:
 
 
 def _policy_label(args: argparse.Namespace) -> str:
-    return Path(args.checkpoint[0]).stem if args.checkpoint else str(args.policy)
+    """What a default results file is named for: the policy (or the suite's checkpoint), and
+    whether the loop escape was off."""
+    label = Path(args.checkpoint[0]).stem if args.checkpoint and args.suite else str(args.policy)
+    return label + ("_no-escape" if args.no_escape else "")
 
 
 def suite_maps(paper_dir: Path) -> list[Any]:
