@@ -466,7 +466,6 @@ def test_an_item_against_a_pontoon_counts_in_its_water_cell_and_off_water_ones_d
     so an item in a water cell can lie outside the polygon; it is in the model's cell all the
     same (refusing it hid every item along Antibes' pontoons from the fleet). Items off the
     grid or over land cells are still refused."""
-    import numpy as np
 
     from planner.core import PlannerCore
     from planner.site import load_site
@@ -486,6 +485,56 @@ def test_an_item_against_a_pontoon_counts_in_its_water_cell_and_off_water_ones_d
     cells, accepted, rejected = core.item_cells(frames)
     assert cells.tolist() == [row * w + col] and accepted == 1
     assert rejected == {"outside water area": 2}
+
+
+@pytest.mark.parametrize("site_file", ["antibes_port_vauban.yaml", "plymouth_sound.yaml"])
+def test_the_field_pipeline_with_ideal_boats_is_the_grid_world_step_for_step(site_file) -> None:
+    """PlannerCore fed by the field world's cameras (no position noise), its boats reaching
+    each target exactly and one step of drift per step, plays the grid world's episode of the
+    same seed: the same moves, model, coverage and collection every step. What the field adds
+    beyond this is the boats' sailing and timing."""
+    import dataclasses
+
+    import numpy as np
+
+    from planner.cli.arguments import site_fleet_world
+    from planner.core import PlannerCore
+    from planner.site import load_site
+    from policies.greedy import GreedyPolicy
+    from sim import CleanupEnv, WorldConfig
+    from sim.env import episode_rng
+    from sim.field_world import CameraModel, FieldWorld
+
+    site = load_site(Path(__file__).parents[1] / "field_configs" / site_file)
+    n, seed = len(site.vehicles), 0
+    env = CleanupEnv(site.grid, WorldConfig(**site_fleet_world(site)), 1, with_rewards=False)
+    env.reset([seed])
+    env.positions[0] = site.grid.flat_of(np.array(site.deploy_cells[:n]))  # the field's launch
+    env.trash.reset(np.array([0]), [episode_rng(seed)])
+    env.belief.reset(np.array([0]))
+    env.belief.update(env.positions, env.trash.cells(), envs=np.array([0]))
+    world = FieldWorld.for_site(site, camera=CameraModel(position_noise_m=0.0))
+    world.reset(seed)
+    grid_policy, core = GreedyPolicy(seed=1), PlannerCore(site, GreedyPolicy(seed=1))
+    latlon, present, cameras = _deploy_latlon(site), np.ones(n, bool), np.random.default_rng(0)
+    for _ in range(site.mission_steps):
+        frames = {i: world.detect(*latlon[i], v.camera_radius_m, cameras)
+                  for i, v in enumerate(site.vehicles)}
+        plan = core.plan(latlon, present, frames)
+        np.testing.assert_array_equal(core.belief.model, env.belief.model)
+        np.testing.assert_array_equal(core.belief.coverage, env.belief.coverage)
+        # the same tie-breaking stream on both sides: the field's state has no episode keys
+        actions = grid_policy.act(dataclasses.replace(env.state, episode_keys=None))
+        np.testing.assert_array_equal(plan.actions, actions[0])
+        core.note_sent(plan, present)
+        latlon = plan.target_latlon
+        for i, v in enumerate(site.vehicles):
+            if v.team == "cleaner":
+                world.collect(*latlon[i])
+        world.advance(site.step_seconds)
+        env.step(actions)
+        assert world.collected == int(env.collected.sum())
+    assert world.collected > world.total // 2
 
 
 def _deploy_latlon(site):
