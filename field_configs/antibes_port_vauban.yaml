@@ -89,6 +89,8 @@ zenoh:
   listen: ["tcp/127.0.0.1:7447"]
   key_prefix: trashfleet/antibes-port-vauban
 
+# Each team's policy: the shipped fleet trained across harbours (dddql:generalist), a
+# registered name (greedy: the paper's baseline), or a checkpoint path relative to this file.
 policy:
-  scout: greedy
-  cleaner: greedy
+  scout: dddql:generalist
+  cleaner: dddql:generalist

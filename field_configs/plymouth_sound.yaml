@@ -68,7 +68,8 @@ zenoh:
   listen: ["tcp/127.0.0.1:7447"]
   key_prefix: trashfleet/plymouth-sound
 
-# Registered policy names, or checkpoint paths relative to this file.
+# Each team's policy: the shipped fleet trained across harbours (dddql:generalist), a
+# registered name (greedy: the paper's baseline), or a checkpoint path relative to this file.
 policy:
-  scout: greedy
-  cleaner: greedy
+  scout: dddql:generalist
+  cleaner: dddql:generalist

@@ -83,7 +83,7 @@ from .site_schema import (
 from .site_shapes import check_valid, load_shapes, ring_polygon
 
 DEFAULT_SITE_FILE = "plymouth_sound.yaml"
-DEFAULT_POLICY = "greedy"  # what a team runs when the site names no policy
+DEFAULT_POLICY = "dddql:generalist"  # what a team runs when the site names no policy
 DEFAULT_CELLS_PER_STEP = {Team.SCOUT.label: 2, Team.CLEANER.label: 1}  # the paper's speeds
 MAX_GRID_CELLS = 1_000_000  # a bigger grid is almost surely a typo (cell size, swapped lon/lat)
 MAX_SPAN_DEG = 3.0  # keeps the area well inside one UTM zone's validity

@@ -109,6 +109,16 @@ def test_a_team_can_fly_a_shipped_checkpoint_by_name(tmp_path: Path) -> None:
     assert policy.by_team[SCOUT].metadata["name"] == "scenario_B_greedy-guided"
 
 
+def test_a_team_the_site_leaves_unset_flies_the_generalist_and_the_shipped_sites_do(tmp_path: Path) -> None:
+    from planner.site import shipped_sites
+
+    text = MINIMAL.replace("  cleaner: checkpoints/cleaner.pt\n", "", 1)
+    site = load_site(write(tmp_path, text))
+    assert site.policy["scout"].name == "greedy" and site.policy["cleaner"].shipped == "generalist"
+    for path in shipped_sites():
+        assert {str(ref) for ref in load_site(path).policy.values()} == {"dddql:generalist"}
+
+
 def test_site_grid_is_the_simulator_grid(minimal: Site) -> None:
     grid = minimal.grid
     assert isinstance(grid, Grid)
