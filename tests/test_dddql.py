@@ -495,6 +495,33 @@ def test_resume_with_another_validation_protocol_rescores_the_kept_best(tmp_path
     assert any("dropped 1 rows" in line for line in lines), lines
 
 
+def test_a_fine_tune_scores_its_starting_fleet_first_and_keeps_it_unless_beaten(tmp_path):
+    """--init scores the starting networks on validation before any update: the learning curve
+    starts there and best.pt never falls below the fleet the fine-tune began from (a run that
+    only unlearns, as with this absurd learning rate, hands back its start)."""
+    import csv
+
+    common = {"map": "room", "variant": "plain", "n_envs": 8, "buffer": 5_000,
+              "learning_starts": 200, "eval_every_seconds": 1e9, "checkpoint_every_seconds": 1e9,
+              "save_replay": False, "world": ROOM_WORLD, "eval_episodes": 8}
+    Trainer(room_grid(), TrainConfig(out=str(tmp_path / "base"), budget_seconds=4, **common),
+            log=lambda _line: None).run()
+    start = tmp_path / "base" / "best.pt"
+    lines: list[str] = []
+    tune = TrainConfig(out=str(tmp_path / "tune"), budget_seconds=4, init=str(start), lr=50.0,
+                       **common)
+    result = Trainer(room_grid(), tune, log=lines.append).run()
+    started = [line for line in lines if line.startswith("starting networks")]
+    assert len(started) == 1, lines
+    start_ptc = float(started[0].rsplit(" ", 1)[1])
+    assert result["best_validation_ptc"] >= start_ptc
+    best = load_checkpoint(tmp_path / "tune" / "best.pt")
+    assert best.metadata["validation_ptc"] == pytest.approx(result["best_validation_ptc"])
+    with open(tmp_path / "tune" / "log.csv", newline="") as fh:
+        first = next(csv.DictReader(fh))
+    assert int(first["env_steps"]) == 0 and float(first["validation_ptc"]) == round(start_ptc, 2)
+
+
 def test_a_best_checkpoint_scored_on_other_validation_maps_is_scored_again_on_resume(tmp_path):
     """Validation maps that changed between a run's start and its resume (a new validation
     set) get the kept best.pt re-scored, as more episodes do: no comparing means of two sets."""

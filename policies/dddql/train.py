@@ -487,6 +487,15 @@ class Trainer:
             team.sync_target()
         self.log(f"networks initialised from {reference}")
 
+    def _validate_start(self, run_log: RunLog) -> None:
+        """A fine-tune's starting fleet is scored first and kept as best.pt: the learning curve
+        starts where training did, and training that only makes the fleet worse on validation
+        never replaces it (the choice still rests on validation seeds alone)."""
+        start = self.evaluate()
+        self.log(f"starting networks ({self.cfg.init}): validation PTC {start:.2f}")
+        self._keep_if_best(start)
+        run_log.write(self._log_row(float("nan"), start, 0.0, 0.0))
+
     def _best_validated_elsewhere(self) -> bool:
         """Whether the kept best.pt was scored on other validation maps than this code's
         (the validation set changed between the run's start and this resume)."""
@@ -519,6 +528,8 @@ class Trainer:
         # numpy's BLAS on one thread: with both cores busy, OpenBLAS's threads made one
         # 150 x 150 feature build 1040 ms against 19 ms on one thread (measured)
         with one_blas_thread(), RunLog(self.out) as run_log:
+            if cfg.init and p.env_steps == 0:
+                self._validate_start(run_log)
             self.start_acting()
             final = self._loop(run_log)
         plot_learning_curve(self.out / "log.csv", self.out / "learning_curve.png")
@@ -562,12 +573,7 @@ class Trainer:
                 rate_mark = (now, p.env_steps, p.updates)
                 last_print = now
                 recent = float(np.mean(p.recent_ptc)) if p.recent_ptc else float("nan")
-                row = [round(p.elapsed, 1), p.env_steps, p.episodes, p.updates,
-                       round(self.epsilon(), 4), self.teams["scout"].last_loss,
-                       self.teams["cleaner"].last_loss, round(recent, 2),
-                       "" if validation is None else round(validation, 2),
-                       round(steps_rate, 1), round(upd_rate, 2), f"{self.learning_rate():.3g}"]
-                run_log.write(row)  # log.csv and the TensorBoard scalars
+                run_log.write(self._log_row(recent, validation, steps_rate, upd_rate))
                 self.log(self._status_line(recent, validation, steps_rate, upd_rate))
             if now - last_ckpt >= cfg.checkpoint_every_seconds:
                 self.save()
@@ -578,6 +584,16 @@ class Trainer:
         self._write_checkpoint("last.pt", final)
         self.save()
         return final
+
+    def _log_row(self, recent: float, validation: float | None, steps_rate: float,
+                 upd_rate: float) -> list:
+        """One row of log.csv and the TensorBoard scalars (columns: run_log.LOG_COLUMNS)."""
+        p = self.progress
+        return [round(p.elapsed, 1), p.env_steps, p.episodes, p.updates,
+                round(self.epsilon(), 4), self.teams["scout"].last_loss,
+                self.teams["cleaner"].last_loss, round(recent, 2),
+                "" if validation is None else round(validation, 2),
+                round(steps_rate, 1), round(upd_rate, 2), f"{self.learning_rate():.3g}"]
 
     def _keep_if_best(self, validation_ptc: float) -> None:
         """best.pt follows the best validation PTC seen (the paper keeps the best policy)."""
