@@ -518,8 +518,11 @@ def test_a_fine_tune_scores_its_starting_fleet_first_and_keeps_it_unless_beaten(
     best = load_checkpoint(tmp_path / "tune" / "best.pt")
     assert best.metadata["validation_ptc"] == pytest.approx(result["best_validation_ptc"])
     with open(tmp_path / "tune" / "log.csv", newline="") as fh:
-        first = next(csv.DictReader(fh))
+        rows = list(csv.DictReader(fh))
+    first, last = rows[0], rows[-1]  # the curve runs from the start's score to the final one
     assert int(first["env_steps"]) == 0 and float(first["validation_ptc"]) == round(start_ptc, 2)
+    assert float(last["validation_ptc"]) == round(result["final_validation_ptc"], 2)
+    assert int(last["env_steps"]) == result["env_steps"]
 
 
 def test_a_best_checkpoint_scored_on_other_validation_maps_is_scored_again_on_resume(tmp_path):

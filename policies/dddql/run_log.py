@@ -133,7 +133,8 @@ def plot_learning_curve(log_csv: Path, png: Path) -> None:
     ax = fig.add_subplot()
     ax.plot(steps, recent, label="training episodes (last 200, with exploration)", alpha=0.6)
     if val:
-        ax.plot(*zip(*val, strict=True), "o-", label="validation episodes (greedy in Q)")
+        ax.plot(*zip(*val, strict=True), "o-",
+                label="validation episodes (as the fleet flies: greedy in Q, loop escape)")
     ax.set_xlabel("env steps")
     ax.set_ylabel("PTC at episode end (%)")
     ax.set_ylim(0, 100)

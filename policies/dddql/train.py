@@ -572,7 +572,7 @@ class Trainer:
                 upd_rate = (p.updates - rate_mark[2]) / dt
                 rate_mark = (now, p.env_steps, p.updates)
                 last_print = now
-                recent = float(np.mean(p.recent_ptc)) if p.recent_ptc else float("nan")
+                recent = self._recent_ptc()
                 run_log.write(self._log_row(recent, validation, steps_rate, upd_rate))
                 self.log(self._status_line(recent, validation, steps_rate, upd_rate))
             if now - last_ckpt >= cfg.checkpoint_every_seconds:
@@ -581,9 +581,16 @@ class Trainer:
                 last_ckpt = time.monotonic()
         final = self.evaluate()
         self._keep_if_best(final)
+        # the curve ends at the validation that chose best.pt or last.pt, not 10 minutes before
+        run_log.write(self._log_row(self._recent_ptc(), final, float("nan"), float("nan")))
         self._write_checkpoint("last.pt", final)
         self.save()
         return final
+
+    def _recent_ptc(self) -> float:
+        """Mean final PTC of the last training episodes (NaN before the first ends)."""
+        recent = self.progress.recent_ptc
+        return float(np.mean(recent)) if recent else float("nan")
 
     def _log_row(self, recent: float, validation: float | None, steps_rate: float,
                  upd_rate: float) -> list:
