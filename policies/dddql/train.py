@@ -494,7 +494,7 @@ class Trainer:
         start = self.evaluate()
         self.log(f"starting networks ({self.cfg.init}): validation PTC {start:.2f}")
         self._keep_if_best(start)
-        run_log.write(self._log_row(float("nan"), start, 0.0, 0.0))
+        run_log.write(self._log_row(self._recent_ptc(), start))
 
     def _best_validated_elsewhere(self) -> bool:
         """Whether the kept best.pt was scored on other validation maps than this code's
@@ -519,7 +519,8 @@ class Trainer:
     # -- the loop ------------------------------------------------------------------------------
     def run(self, resume: bool = False) -> dict:
         cfg, p = self.cfg, self.progress
-        if not (resume and self.resume()):
+        fresh = not (resume and self.resume())
+        if fresh:
             self.save_config()
             if cfg.init:
                 self._start_from(cfg.init)
@@ -528,7 +529,7 @@ class Trainer:
         # numpy's BLAS on one thread: with both cores busy, OpenBLAS's threads made one
         # 150 x 150 feature build 1040 ms against 19 ms on one thread (measured)
         with one_blas_thread(), RunLog(self.out) as run_log:
-            if cfg.init and p.env_steps == 0:
+            if fresh and cfg.init:
                 self._validate_start(run_log)
             self.start_acting()
             final = self._loop(run_log)
@@ -582,7 +583,7 @@ class Trainer:
         final = self.evaluate()
         self._keep_if_best(final)
         # the curve ends at the validation that chose best.pt or last.pt, not 10 minutes before
-        run_log.write(self._log_row(self._recent_ptc(), final, float("nan"), float("nan")))
+        run_log.write(self._log_row(self._recent_ptc(), final))
         self._write_checkpoint("last.pt", final)
         self.save()
         return final
@@ -592,15 +593,19 @@ class Trainer:
         recent = self.progress.recent_ptc
         return float(np.mean(recent)) if recent else float("nan")
 
-    def _log_row(self, recent: float, validation: float | None, steps_rate: float,
-                 upd_rate: float) -> list:
-        """One row of log.csv and the TensorBoard scalars (columns: run_log.LOG_COLUMNS)."""
+    def _log_row(self, recent: float, validation: float | None,
+                 steps_rate: float | None = None, upd_rate: float | None = None) -> list:
+        """One row of log.csv and the TensorBoard scalars (columns: run_log.LOG_COLUMNS);
+        a value not measured for this row (no validation, no rate window) is left blank."""
         p = self.progress
+
+        def cell(value: float | None, digits: int) -> float | str:
+            return "" if value is None else round(value, digits)
+
         return [round(p.elapsed, 1), p.env_steps, p.episodes, p.updates,
                 round(self.epsilon(), 4), self.teams["scout"].last_loss,
-                self.teams["cleaner"].last_loss, round(recent, 2),
-                "" if validation is None else round(validation, 2),
-                round(steps_rate, 1), round(upd_rate, 2), f"{self.learning_rate():.3g}"]
+                self.teams["cleaner"].last_loss, round(recent, 2), cell(validation, 2),
+                cell(steps_rate, 1), cell(upd_rate, 2), f"{self.learning_rate():.3g}"]
 
     def _keep_if_best(self, validation_ptc: float) -> None:
         """best.pt follows the best validation PTC seen (the paper keeps the best policy)."""
