@@ -92,16 +92,19 @@ class SimReport:
                 f"{self.mse_paper:.4f}, MSE plain {self.mse_plain:.5f}{fell_short}; log {self.log}")
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def free_port(kind: socket.SocketKind = socket.SOCK_STREAM) -> int:
+    """A loopback port free for ``kind`` now (TCP by default; SOCK_DGRAM for a udpin link:
+    a port free for TCP may be held by a UDP socket)."""
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
 def on_free_ports(site: Site) -> tuple[Site, list[str]]:
     """The site with every boat on its own free udpin port, and a free Zenoh endpoint."""
-    vehicles = tuple(dataclasses.replace(v, mavlink=f"udpin:127.0.0.1:{free_port()}")
-                     for v in site.vehicles)
+    vehicles = tuple(
+        dataclasses.replace(v, mavlink=f"udpin:127.0.0.1:{free_port(socket.SOCK_DGRAM)}")
+        for v in site.vehicles)
     return dataclasses.replace(site, vehicles=vehicles), [f"tcp/127.0.0.1:{free_port()}"]
 
 

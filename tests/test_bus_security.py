@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import socket
 import stat
 import threading
 import time
@@ -31,6 +30,7 @@ from planner.bus_security import (
     boat_user,
     generate_credentials,
 )
+from planner.simulate import free_port
 
 PREFIX = "trashfleet/secure-basin"
 KEYS = BusKeys(PREFIX)
@@ -40,9 +40,7 @@ WAIT_S = 5.0
 
 # -- helpers ------------------------------------------------------------------------------------
 def free_endpoint(proto: str = "tcp") -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"{proto}/127.0.0.1:{s.getsockname()[1]}"
+    return f"{proto}/127.0.0.1:{free_port()}"
 
 
 def wait_until(predicate: Callable[[], bool], timeout: float = WAIT_S) -> bool:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from planner import cli
+from planner.simulate import free_port
 
 
 @pytest.fixture
@@ -268,21 +269,13 @@ def _pond_on_ports(tmp_path, zenoh_port: int, mavlink_port: int):
     return site
 
 
-def _free_port(kind: int) -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_sim_on_a_zenoh_port_in_use_is_one_line_exit_2(tmp_path, capsys):
     import socket
 
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
-        site = _pond_on_ports(tmp_path, taken.getsockname()[1], _free_port(socket.SOCK_DGRAM))
+        site = _pond_on_ports(tmp_path, taken.getsockname()[1], free_port(socket.SOCK_DGRAM))
         status = cli.main(["sim", "--site", str(site), "--site-ports", "--steps", "2",
                            "--no-progress", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip().splitlines()
@@ -296,7 +289,7 @@ def test_sim_on_a_mavlink_port_in_use_is_one_line_exit_2(tmp_path, capsys):
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
         taken.bind(("127.0.0.1", 0))
-        site = _pond_on_ports(tmp_path, _free_port(socket.SOCK_STREAM), taken.getsockname()[1])
+        site = _pond_on_ports(tmp_path, free_port(socket.SOCK_STREAM), taken.getsockname()[1])
         status = cli.main(["sim", "--site", str(site), "--site-ports", "--steps", "2",
                            "--no-progress", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip().splitlines()
@@ -333,7 +326,7 @@ def test_replay_renders_the_valid_part_of_a_cut_log_and_says_what_it_skipped(tmp
 def test_sim_on_an_endpoint_off_loopback_is_a_site_error_or_one_line(tmp_path, capsys):
     import socket
 
-    site = _pond_on_ports(tmp_path, 7457, _free_port(socket.SOCK_DGRAM))
+    site = _pond_on_ports(tmp_path, 7457, free_port(socket.SOCK_DGRAM))
     text = site.read_text().replace("tcp/127.0.0.1:7457", "tcp/10.9.9.9:7457")
     site.write_text(text)
     assert cli.main(["sim", "--site", str(site), "--site-ports", "--steps", "2",
