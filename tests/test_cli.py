@@ -148,6 +148,46 @@ def test_resume_continues_the_counters(tiny_map, tmp_path) -> None:
     assert second["training_wall_seconds"] > first["training_wall_seconds"]
 
 
+def test_a_fresh_train_into_a_run_folder_is_refused_and_changes_nothing(tiny_map, tmp_path,
+                                                                          capsys) -> None:
+    run = tmp_path / "run"
+    argv = ["train", "--map", str(tiny_map), "--variant", "plain", "--out", str(run), "--envs", "4",
+            "--buffer", "2000", "--set", "episode_length=20", "--eval-every", "100s",
+            "--budget", "2s"]
+    assert cli.main(argv) == 0
+    before = {f.name: f.read_bytes() for f in run.iterdir() if f.is_file()}
+    capsys.readouterr()
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "already holds a training run" in err[0] and "--resume" in err[0], err
+    assert {f.name: f.read_bytes() for f in run.iterdir() if f.is_file()} == before
+    # a run stopped before its first checkpoint has nothing to resume: the message says so
+    (run / "train_state.pt").unlink()
+    assert cli.main(argv) == 2
+    assert "saved no state to resume" in capsys.readouterr().err
+
+
+def test_a_fine_tune_takes_its_init_checkpoints_network_shape(tiny_map, tmp_path, capsys):
+    from policies.dddql.checkpoint import load_checkpoint
+
+    base = ["train", "--map", str(tiny_map), "--variant", "plain", "--envs", "4", "--buffer", "2000",
+            "--set", "episode_length=20", "--eval-every", "100s", "--budget", "2s"]
+    assert cli.main([*base, "--out", str(tmp_path / "a"), "--scalar-set", "move-hints",
+                     "--hidden", "32", "--channels", "8"]) == 0
+    start = str(tmp_path / "a" / "best.pt")
+    assert cli.main([*base, "--out", str(tmp_path / "b"), "--init", start]) == 0
+    tuned = load_checkpoint(tmp_path / "b" / "last.pt").networks["scout"].config
+    assert dict(tuned) == {"channels": 8, "hidden": 32, "scalar_set": "move-hints"}
+    capsys.readouterr()
+    # a shape given on the command line is a check: one that differs is refused, one line
+    assert cli.main([*base, "--out", str(tmp_path / "c"), "--init", start,
+                     "--scalar-set", "base"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--scalar-set" in err[0], err
+    assert cli.main([*base, "--out", str(tmp_path / "d"), "--init", str(tmp_path / "none.pt")]) == 2
+    assert "--init" in capsys.readouterr().err
+
+
 def test_train_errors_are_one_line(tiny_map, tmp_path, capsys) -> None:
     assert cli.main(["train", "--map", str(tiny_map), "--out", str(tmp_path), "--budget", "soon"]) == 2
     assert "argument --budget: expects a duration" in capsys.readouterr().err
@@ -198,6 +238,7 @@ def test_the_train_command_line_is_generated_from_train_config() -> None:
     what is parsed is what the run gets."""
     import dataclasses
 
+    from planner.cli.train import train_config
     from policies.dddql.train_config import TrainConfig
 
     parser = cli.build_parser()
@@ -208,7 +249,7 @@ def test_the_train_command_line_is_generated_from_train_config() -> None:
             assert f.name in options and f.metadata["help"] in options[f.name].help, f.name
     args = parser.parse_args(["train", "--map", "m.csv", "--out", "o", "--gamma", "0.9",
                               "--envs", "4", "--budget", "1h30m", "--no-replay-save"])
-    cfg = cli.config_from_arguments(TrainConfig, args, world={})
+    cfg = train_config(args, world={})
     assert (cfg.gamma, cfg.n_envs, cfg.budget_seconds, cfg.save_replay) == (0.9, 4, 5400.0, False)
     assert cfg.lr_end == cfg.lr  # unset: constant learning rate
     assert dataclasses.replace(cfg, gamma=0.99, n_envs=32, budget_seconds=7200.0,

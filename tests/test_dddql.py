@@ -525,6 +525,30 @@ def test_a_fine_tune_scores_its_starting_fleet_first_and_keeps_it_unless_beaten(
     assert int(last["env_steps"]) == result["env_steps"]
 
 
+def test_a_fresh_start_never_overwrites_a_run_and_a_resume_without_state_starts_its_own_log(
+        tmp_path):
+    import csv
+
+    cfg = TrainConfig(out=str(tmp_path / "run"), budget_seconds=2, map="room", variant="plain",
+                      n_envs=4, buffer=2_000, learning_starts=100, eval_every_seconds=1e9,
+                      save_replay=False, world=ROOM_WORLD, eval_episodes=2)
+    Trainer(room_grid(), cfg, log=lambda _line: None).run()
+    kept = (tmp_path / "run" / "best.pt").read_bytes()
+    with pytest.raises(ValueError, match=r"already holds a training run .*--resume"):
+        Trainer(room_grid(), cfg, log=lambda _line: None).run()
+    assert (tmp_path / "run" / "best.pt").read_bytes() == kept
+    # killed before its first checkpoint: no state, a log of a timeline nobody continues
+    for name in ("train_state.pt", "best.pt", "last.pt"):
+        (tmp_path / "run" / name).unlink()
+    with open(tmp_path / "run" / "log.csv", "a", newline="") as fh:  # mark the stale timeline
+        csv.writer(fh).writerow(["12345.0", "999999"] + [""] * 10)
+    Trainer(room_grid(), cfg, log=lambda _line: None).run(resume=True)
+    with open(tmp_path / "run" / "log.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows and all(row["env_steps"] != "999999" for row in rows)
+    assert (tmp_path / "run" / "train_state.pt").is_file()
+
+
 def test_a_best_checkpoint_scored_on_other_validation_maps_is_scored_again_on_resume(tmp_path):
     """Validation maps that changed between a run's start and its resume (a new validation
     set) get the kept best.pt re-scored, as more episodes do: no comparing means of two sets."""

@@ -24,9 +24,11 @@ from .dispatch import CliError, register
 def _train_arguments(parser: argparse.ArgumentParser) -> None:
     """Generated from TrainConfig's fields (their flags and help texts), plus --site, --resume
     and the world options."""
-    from policies.dddql.train_config import TrainConfig
+    from policies.dddql.train_config import NETWORK_FIELDS, TrainConfig
 
     config_arguments(parser, TrainConfig, required=("out",), skip=("world",))
+    # unset until _network_shape: a fine-tune takes its --init checkpoint's
+    parser.set_defaults(**dict.fromkeys(NETWORK_FIELDS))
     parser.add_argument("--site", metavar="YAML", help="train on this site: its grid, launch "
                         "cells and fleet (instead of --map; the same as --map YAML)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
@@ -35,16 +37,21 @@ def _train_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _run_train(args: argparse.Namespace) -> int:
     from policies.dddql.apex import trainer_for
-    from policies.dddql.train_config import TrainConfig
+    from policies.dddql.train import refuse_to_overwrite_a_run
 
     spec = _map_spec(args)
     maps, site_world = training_maps(spec, args.seed)
     world = world_config(args)
     paper = type(world)()
     changed = {k: v for k, v in world.model_dump().items() if getattr(paper, k) != v}
-    cfg = config_from_arguments(TrainConfig, args, world={**site_world, **changed}, map=spec)
+    cfg = train_config(args, world={**site_world, **changed}, map=spec)
     if args.resume and not (Path(args.out) / "train_state.pt").is_file():
         raise CliError(f"--resume: no train_state.pt in {args.out}")
+    if not args.resume:
+        try:  # before any table is built or Ray started
+            refuse_to_overwrite_a_run(Path(args.out))
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
     _check_memory(maps, cfg)
     try:
         trainer = trainer_for(maps, cfg, log=lambda line: print(line, flush=True))
@@ -56,6 +63,37 @@ def _run_train(args: argparse.Namespace) -> int:
             raise
         raise CliError("--ray needs Ray: pip install -e '.[distributed]'") from None
     return 0
+
+
+def train_config(args: argparse.Namespace, **fixed: Any) -> Any:
+    """The TrainConfig of parsed ``train`` options (``fixed`` fields come from elsewhere),
+    the network shape filled in as :func:`_network_shape` says."""
+    from policies.dddql.train_config import TrainConfig
+
+    _network_shape(args)
+    return config_from_arguments(TrainConfig, args, **fixed)
+
+
+def _network_shape(args: argparse.Namespace) -> None:
+    """Fill the network options not given: from the --init checkpoint (a fine-tune keeps its
+    starting fleet's shape), else TrainConfig's defaults. A given one that differs from the
+    checkpoint's is refused when the networks are loaded."""
+    import dataclasses
+
+    from policies.dddql.checkpoint import load_checkpoint
+    from policies.dddql.train_config import NETWORK_FIELDS, TrainConfig
+    from policies.registry import SHIPPED_PREFIX
+
+    shape = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.name in NETWORK_FIELDS}
+    if args.init:
+        try:
+            checkpoint = load_checkpoint(args.init.removeprefix(SHIPPED_PREFIX))
+        except (ValueError, OSError) as exc:
+            raise CliError(f"--init {args.init}: {exc}") from None
+        shape = dict(next(iter(checkpoint.networks.values())).config)
+    for name in NETWORK_FIELDS:
+        if getattr(args, name) is None:
+            setattr(args, name, shape[name])
 
 
 def _check_memory(maps: list[Any], cfg: Any) -> None:

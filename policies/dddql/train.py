@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import json
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -173,6 +174,23 @@ class TrainingClock:
         if not self.paused_s:
             self.elapsed += gap
         return self.elapsed
+
+
+RUN_FILES = ("train_state.pt", "best.pt", "last.pt", "log.csv")  # what a started run leaves
+
+
+def refuse_to_overwrite_a_run(out: Path) -> None:
+    """ValueError when ``out`` already holds a training run: a fresh start there would replace
+    its checkpoints and mix its log with the new run's."""
+    found = [name for name in RUN_FILES if (out / name).is_file()]
+    if not found:
+        return
+    if "train_state.pt" in found:
+        hint = "continue it with --resume, or give another --out"
+    else:  # stopped before its first checkpoint: nothing to resume from
+        hint = "it saved no state to resume: remove those files, or give another --out"
+    raise ValueError(f"--out {out} already holds a training run ({', '.join(found)}): {hint}; "
+                     "nothing was changed")
 
 
 def _read_train_state(path: Path) -> dict:
@@ -518,9 +536,18 @@ class Trainer:
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self, resume: bool = False) -> dict:
+        """Train until the budget is spent. ``resume``: continue the run saved in ``out``
+        (a folder with no saved state starts afresh, its unsaved log dropped); without it,
+        ``out`` must not hold a run already (ValueError: a fresh start would overwrite it)."""
         cfg, p = self.cfg, self.progress
+        if not resume:
+            refuse_to_overwrite_a_run(self.out)
         fresh = not (resume and self.resume())
         if fresh:
+            # a run killed before its first checkpoint left only a log of a timeline that is
+            # not continued: the new one starts its own
+            (self.out / "log.csv").unlink(missing_ok=True)
+            shutil.rmtree(self.out / "tensorboard", ignore_errors=True)
             self.save_config()
             if cfg.init:
                 self._start_from(cfg.init)

@@ -33,8 +33,8 @@ class TrainConfig:
     fleet_sizes: str = knob("", "fleets to sample per map, SCOUTSxCLEANERS ranges such as 1-6x1-6 "
                             "(default: the world's fleet, 2x2)")
     slots: int = knob(1, "maps stepped at once; --envs episodes are shared among them")
-    init: str = knob("", "start from this fleet checkpoint's networks (a path or dddql:NAME; "
-                     "same --channels, --hidden, --scalar-set)")
+    init: str = knob("", "start from this fleet checkpoint's networks (a path or dddql:NAME); "
+                     "--channels, --hidden and --scalar-set then default to the checkpoint's")
     variant: str = knob("greedy-guided", "exploration: plain (epsilon-greedy, random moves) or "
                         "greedy-guided (half Greedy, half random; replay prefilled by Greedy)",
                         choices=VARIANTS)
@@ -104,3 +104,7 @@ class TrainConfig:
             raise ValueError(f"slots must be at least 1, got {self.slots}")
         if self.eval_episodes < 1:
             raise ValueError(f"eval_episodes must be at least 1, got {self.eval_episodes}")
+
+
+# the network's shape: a fine-tune takes its --init checkpoint's
+NETWORK_FIELDS = ("channels", "hidden", "scalar_set")
