@@ -10,9 +10,11 @@ outside the water area is never handed out (the boat holds instead), and lost bo
 move nor block a node.
 
 A move the boat was sent on but could not sail (at the next step it is still on the node it
-left: a pontoon's corner or the fence margin in the way, which the grid does not know) is not
-offered to that boat again: otherwise the policy, seeing the same state, sends it on the same
-move every step and the fleet waits for it at every step's timeout.
+left and made no way towards the target: a pontoon's corner or the fence margin in the way,
+which the grid does not know) is not offered to that boat again: otherwise the policy, seeing
+the same state, sends it on the same move every step and the fleet waits for it at every
+step's timeout. A boat that made way but did not arrive in time (a slow boat, a head current,
+a step timeout too short for a loaded machine) keeps the move: blocks last the mission.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bridge.geo import distance_m
 from policies.base import Policy
 from sim import FleetState, SharedBelief
 from sim.detection import Detection
@@ -30,6 +33,9 @@ from sim.moves import MoveTables, apply_moves
 from .site import Site
 
 MIN_CONFIDENCE = 0.5  # detections below this are not trusted into the model
+# a boat still on the node it left that got at least this share of a cell closer to its target
+# was slow, not stopped: its move stays offered
+MIN_WAY_CELLS = 0.25
 
 
 @dataclass
@@ -70,7 +76,9 @@ class PlannerCore:
         self.moves = MoveTables(self.grid, self.fleet)
         self.belief = SharedBelief(self.grid, self.fleet, 1)
         self.step = 0
-        self._sent: tuple[StepPlan, np.ndarray] | None = None  # the last plan and who got it
+        # the last plan, who got it and where the boats were when it was made
+        self._sent: tuple[StepPlan, np.ndarray, np.ndarray] | None = None
+        self._planned_from: np.ndarray | None = None  # (N, 2) lat/lon the last plan started from
         self.blocked_moves: list[tuple[int, int, int]] = []  # (agent, cell, action), in order
 
     def restore_blocked_moves(self, moves: np.ndarray) -> None:
@@ -88,7 +96,8 @@ class PlannerCore:
 
     def note_sent(self, plan: StepPlan, sent: np.ndarray) -> None:
         """Which boats took ``plan``'s waypoints (the next :meth:`plan` checks they moved)."""
-        self._sent = (plan, np.asarray(sent, bool).copy())
+        assert self._planned_from is not None, "note_sent follows plan"
+        self._sent = (plan, np.asarray(sent, bool).copy(), self._planned_from)
 
     def snap(self, latlon: np.ndarray) -> np.ndarray:
         """(N, 2) lat/lon -> (N,) flat water cells (off-grid or over land: the nearest water)."""
@@ -135,7 +144,8 @@ class PlannerCore:
             frames: agent index -> the detections of that boat's latest camera frame.
         """
         cells = self.snap(latlon)
-        blocked = self._block_unsailed_moves(cells, present)
+        blocked = self._block_unsailed_moves(cells, present, latlon)
+        self._planned_from = np.array(latlon, float, copy=True)
         items, accepted, rejected = self.item_cells(frames)
         self._fuse(cells, present, items)
         state = FleetState(self.grid, self.fleet, self.moves, cells[None], self.belief,
@@ -148,19 +158,28 @@ class PlannerCore:
         self.step += 1
         return plan
 
-    def _block_unsailed_moves(self, cells: np.ndarray, present: np.ndarray) -> list[tuple[int, int, int]]:
-        """Block each move a boat took last step and ended on the node it left."""
+    def _block_unsailed_moves(self, cells: np.ndarray, present: np.ndarray,
+                              latlon: np.ndarray) -> list[tuple[int, int, int]]:
+        """Block each move a boat took last step, ending on the node it left without making
+        way towards the target."""
         if self._sent is None:
             return []
-        last, sent = self._sent
+        last, sent, before = self._sent
         self._sent = None
         stuck = sent & present & last.present & (last.targets != last.cells) & (cells == last.cells)
         blocked = []
         for i in np.flatnonzero(stuck):
+            if self._made_way(before[i], latlon[i], last.target_latlon[i]):
+                continue
             self.moves.block(int(i), int(last.cells[i]), int(last.actions[i]))
             self.blocked_moves.append((int(i), int(last.cells[i]), int(last.actions[i])))
             blocked.append((int(i), int(last.cells[i]), int(last.targets[i])))
         return blocked
+
+    def _made_way(self, before: np.ndarray, now: np.ndarray, target: np.ndarray) -> bool:
+        """Whether a boat got at least MIN_WAY_CELLS of a cell closer to its target."""
+        way = distance_m(*before, *target) - distance_m(*now, *target)
+        return bool(way >= MIN_WAY_CELLS * self.site.cell_size_m)
 
     def _fuse(self, cells: np.ndarray, present: np.ndarray, items: np.ndarray) -> None:
         item_cells = items[None] if items.size else np.full((1, 1), -1, np.int64)

@@ -436,6 +436,41 @@ def test_a_move_a_boat_could_not_sail_is_not_offered_to_it_again(pond) -> None:
     assert third.blocked == []
 
 
+def test_a_boat_that_made_way_but_did_not_arrive_keeps_its_move(pond) -> None:
+    """Still on the node it left, but a third of a cell nearer its target (a slow boat, a step
+    timeout too short): that is not an obstacle, the move stays offered; a boat that made no
+    way at all has it blocked."""
+    import numpy as np
+
+    from planner.core import MIN_WAY_CELLS, PlannerCore
+    from policies.greedy import GreedyPolicy
+
+    core = PlannerCore(pond, GreedyPolicy(seed=0))
+    w = core.grid.shape[1]
+    start = np.array([pond.geo.cell_to_latlon(*divmod(int(c), w))
+                      for c in core.snap(_deploy_latlon(pond))], float)
+    present = np.ones(len(pond.vehicles), bool)
+    first = core.plan(start, present, {})
+    moving = np.flatnonzero(first.targets != first.cells)
+    assert len(moving) >= 2
+    slow, stopped = int(moving[0]), int(moving[1])
+    core.note_sent(first, present)
+    now = start.copy()
+    for i in moving:  # everyone else arrived
+        now[i] = pond.geo.cell_to_latlon(*divmod(int(first.targets[i]), w))
+    from bridge.geo import distance_m
+
+    way_m = 1.5 * MIN_WAY_CELLS * pond.cell_size_m  # under half a cell: still on its node
+    share = way_m / distance_m(*start[slow], *first.target_latlon[slow])
+    now[slow] = start[slow] + share * (first.target_latlon[slow] - start[slow])
+    now[stopped] = start[stopped]
+    second = core.plan(now, present, {})
+    assert second.cells[slow] == first.cells[slow]
+    assert second.blocked == [(stopped, int(first.cells[stopped]), int(first.targets[stopped]))]
+    assert core.moves.targets(slow, first.cells[slow:slow + 1])[0, first.actions[slow]] >= 0
+    assert core.moves.targets(stopped, first.cells[stopped:stopped + 1])[0, first.actions[stopped]] == -1
+
+
 def test_an_item_two_boats_see_is_counted_once_in_the_model(pond) -> None:
     """Scouts side by side, discs overlapping: both frames show the same items; the model
     holds each cell's largest count over the boats, not their sum."""
