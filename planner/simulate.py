@@ -13,6 +13,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import random
 import socket
 import time
 from collections.abc import Callable
@@ -92,18 +93,39 @@ class SimReport:
                 f"{self.mse_paper:.4f}, MSE plain {self.mse_plain:.5f}{fell_short}; log {self.log}")
 
 
-def free_port(kind: socket.SocketKind = socket.SOCK_STREAM) -> int:
-    """A loopback port free for ``kind`` now (TCP by default; SOCK_DGRAM for a udpin link:
-    a port free for TCP may be held by a UDP socket)."""
+# Ports handed out for loopback links lie below the ephemeral ranges (Linux 32768-60999, BSD and
+# Windows 49152-65535) that outgoing connections and bind(0) draw from: a port found free there
+# could be taken by any connect() before its link binds it (Ray's workers take 10002-19999).
+FREE_PORTS = range(20000, 32768)
+_handed_out: set[int] = set()  # never the same port twice in one process
+_pick = random.SystemRandom()
+
+
+def free_port() -> int:
+    """A loopback port that is free now for both TCP and UDP (one check serves a Zenoh endpoint
+    and a udpin link alike) and that this process has not handed out before."""
+    for _ in range(200):
+        port = _pick.choice(FREE_PORTS)
+        if port not in _handed_out and all(_bindable(port, kind) for kind in
+                                           (socket.SOCK_STREAM, socket.SOCK_DGRAM)):
+            _handed_out.add(port)
+            return port
+    raise OSError(f"no free loopback port in {FREE_PORTS.start}-{FREE_PORTS.stop - 1} after 200 tries")
+
+
+def _bindable(port: int, kind: socket.SocketKind) -> bool:
     with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
 
 
 def on_free_ports(site: Site) -> tuple[Site, list[str]]:
     """The site with every boat on its own free udpin port, and a free Zenoh endpoint."""
     vehicles = tuple(
-        dataclasses.replace(v, mavlink=f"udpin:127.0.0.1:{free_port(socket.SOCK_DGRAM)}")
+        dataclasses.replace(v, mavlink=f"udpin:127.0.0.1:{free_port()}")
         for v in site.vehicles)
     return dataclasses.replace(site, vehicles=vehicles), [f"tcp/127.0.0.1:{free_port()}"]
 

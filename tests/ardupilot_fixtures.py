@@ -7,7 +7,6 @@ where it is absent (a user's machine).
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 
 import pytest
@@ -25,8 +24,3 @@ def need_sitl() -> Path:
     return BINARY
 
 
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A free TCP (or, with SOCK_DGRAM, UDP) port on 127.0.0.1."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]

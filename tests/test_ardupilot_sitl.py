@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import secrets
-import socket
 import statistics
 import time
 from pathlib import Path
@@ -29,9 +28,10 @@ from planner.autopilot_setup import waypoint_radius_m
 from planner.field_run import run_mission
 from planner.mission import MissionOptions
 from planner.mission_log import read_log
+from planner.simulate import free_port
 from planner.site import Site, load_site
 from sim.sitl.ardupilot import ArduPilotBoat
-from tests.ardupilot_fixtures import free_port, need_sitl
+from tests.ardupilot_fixtures import need_sitl
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")  # the boats live in the module's loop
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,7 +76,7 @@ async def fleet(tmp_path_factory):
     index = {v.id: i for i, v in enumerate(shipped.vehicles)}
     homes = [shipped.geo.cell_to_latlon(*shipped.deploy_cells[index[name]]) for name in FLEET]
     boats = [ArduPilotBoat(binary, shipped.vehicle(name).sysid, home,
-                           gcs_port=free_port(socket.SOCK_DGRAM), workdir=folder / name,
+                           gcs_port=free_port(), workdir=folder / name,
                            speedup=SPEEDUP, default_streams=True)
              for name, home in zip(FLEET, homes, strict=True)]
     booted = time.time()

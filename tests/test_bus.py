@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import time
 from collections import Counter
 from collections.abc import AsyncIterator, Callable
@@ -38,6 +37,7 @@ from planner.messages import (
     PlanTarget,
     Run,
 )
+from planner.simulate import free_port
 from planner.site import load_site
 
 PREFIX = "trashfleet/test-basin"
@@ -47,9 +47,7 @@ SITE_YAML = Path(__file__).parent / "fixtures_site" / "minimal.yaml"
 
 # -- helpers ------------------------------------------------------------------------------------
 def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
 def plain_session(mode: str, listen: list[str], connect: list[str]) -> zenoh.Session:

@@ -316,7 +316,7 @@ def test_sim_on_a_zenoh_port_in_use_is_one_line_exit_2(tmp_path, capsys):
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
-        site = _pond_on_ports(tmp_path, taken.getsockname()[1], free_port(socket.SOCK_DGRAM))
+        site = _pond_on_ports(tmp_path, taken.getsockname()[1], free_port())
         status = cli.main(["sim", "--site", str(site), "--site-ports", "--steps", "2",
                            "--no-progress", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip().splitlines()
@@ -330,7 +330,7 @@ def test_sim_on_a_mavlink_port_in_use_is_one_line_exit_2(tmp_path, capsys):
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
         taken.bind(("127.0.0.1", 0))
-        site = _pond_on_ports(tmp_path, free_port(socket.SOCK_STREAM), taken.getsockname()[1])
+        site = _pond_on_ports(tmp_path, free_port(), taken.getsockname()[1])
         status = cli.main(["sim", "--site", str(site), "--site-ports", "--steps", "2",
                            "--no-progress", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip().splitlines()
@@ -365,9 +365,8 @@ def test_replay_renders_the_valid_part_of_a_cut_log_and_says_what_it_skipped(tmp
 
 
 def test_sim_on_an_endpoint_off_loopback_is_a_site_error_or_one_line(tmp_path, capsys):
-    import socket
 
-    site = _pond_on_ports(tmp_path, 7457, free_port(socket.SOCK_DGRAM))
+    site = _pond_on_ports(tmp_path, 7457, free_port())
     text = site.read_text().replace("tcp/127.0.0.1:7457", "tcp/10.9.9.9:7457")
     site.write_text(text)
     assert cli.main(["sim", "--site", str(site), "--site-ports", "--steps", "2",

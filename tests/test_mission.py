@@ -38,6 +38,23 @@ def listening_on_free_ports(site):
         "zenoh": site.config.zenoh.model_copy(update={"listen": endpoints, "connect": []})}))
 
 
+def test_free_ports_are_distinct_free_both_ways_and_below_the_ephemeral_range() -> None:
+    """A port handed out for a link is never handed out again, binds for TCP and for UDP, and
+    lies where no outgoing connection's own port is drawn from in the meantime."""
+    import socket
+
+    from planner.simulate import free_port
+
+    ports = [free_port() for _ in range(64)]
+    assert len(set(ports)) == len(ports)
+    ranges = Path("/proc/sys/net/ipv4/ip_local_port_range")
+    ephemeral_low = int(ranges.read_text().split()[0]) if ranges.is_file() else 49152
+    assert all(port < ephemeral_low for port in ports), ports
+    for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+        with socket.socket(socket.AF_INET, kind) as s:
+            s.bind(("127.0.0.1", ports[0]))
+
+
 async def start_site_boats(site, **options):
     """SITL-like boats at the site's deployment cells, pushing to the site's udpin ports
     (what `trashfleet run` finds there in the field); ``options`` go to each SitlBoat."""

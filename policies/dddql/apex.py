@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import tempfile
 from collections.abc import Sequence
 from typing import Any
@@ -49,11 +50,14 @@ class RolloutWorker:
     """An acting-only trainer; ``ray.remote(RolloutWorker)`` makes it an Ape-X actor."""
 
     def __init__(self, maps: Sequence[Grid], cfg: TrainConfig, index: int):
-        out = tempfile.mkdtemp(prefix=f"trashfleet-actor{index}-")  # it writes nothing there
+        out = tempfile.mkdtemp(prefix=f"trashfleet-actor{index}-")
         seed = cfg.seed + WORKER_SEED_STRIDE * (index + 1)
         # acting only: no replay of its own (its teams record chunks), one thread
         self.cfg = dataclasses.replace(cfg, seed=seed, out=out, init="", threads=1, buffer=16)
         self.trainer = Trainer(list(maps), self.cfg, log=lambda _line: None)
+        # an actor writes no files (ray.kill ends it with no clean-up): the folder the Trainer
+        # made goes now, and a write that should not happen fails instead of leaking in /tmp
+        shutil.rmtree(out)
         for team in self.trainer.teams.values():
             team.replay = TransitionChunk()  # type: ignore[assignment]  # same add API
         self.trainer.start_acting()
