@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import json
 from pathlib import Path
@@ -547,6 +548,47 @@ def test_a_fresh_start_never_overwrites_a_run_and_a_resume_without_state_starts_
         rows = list(csv.DictReader(fh))
     assert rows and all(row["env_steps"] != "999999" for row in rows)
     assert (tmp_path / "run" / "train_state.pt").is_file()
+
+
+class LowestMoveFirst:
+    """A stand-in loop escape whose scores put the lowest-numbered allowed move first, to see
+    that acting takes its scores, and when it is reset."""
+
+    def __init__(self) -> None:
+        self.resets: list[list[int] | None] = []
+
+    def reset(self, state, envs=None) -> None:
+        self.resets.append(None if envs is None else np.asarray(envs).tolist())
+
+    def scores(self, state, q: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(-np.arange(q.shape[-1], dtype=float), q.shape).copy()
+
+
+def test_acting_with_the_escape_takes_its_scores_and_resets_it_with_each_episode(tmp_path):
+    from sim.moves import STAY
+
+    cfg = TrainConfig(out=str(tmp_path / "run"), map="room", variant="plain", n_envs=3,
+                      buffer=2_000, world=ROOM_WORLD, act_escape=True, save_replay=False)
+    trainer = Trainer(room_grid(), cfg, log=lambda _line: None)
+    trainer.start_acting()
+    slot = trainer.slots[0]
+    assert slot.escape is not None and slot.escape.steps_left.shape == (3, 4)  # the real rule
+    slot.escape = stand_in = LowestMoveFirst()  # type: ignore[assignment]
+    for _ in range(5):
+        state = slot.env.state
+        expected = state.decide(lambda _a, allowed, _t: np.where(
+            allowed.any(axis=1), allowed.argmax(axis=1), STAY))
+        np.testing.assert_array_equal(trainer.choose(slot, slot.features, epsilon=0.0), expected)
+        trainer.step_slots(epsilon=0.0, prefill=False)
+    for _ in range(ROOM_WORLD["episode_length"]):
+        trainer.step_slots(epsilon=0.0, prefill=False)
+    # every episode ended (at its length or with no trash left) and its escape was reset
+    assert set().union(*stand_in.resets) == {0, 1, 2}, stand_in.resets
+    # without the switch, acting has no escape
+    plain = Trainer(room_grid(), dataclasses.replace(cfg, act_escape=False, out=str(tmp_path / "p")),
+                    log=lambda _line: None)
+    plain.start_acting()
+    assert plain.slots[0].escape is None
 
 
 def test_a_best_checkpoint_scored_on_other_validation_maps_is_scored_again_on_resume(tmp_path):

@@ -139,8 +139,9 @@ def config_arguments(parser: argparse.ArgumentParser, config: type, *,
             continue
         meta, flag = f.metadata, _flag(f)
         kind = meta.get("kind")
-        if kind == "negate":
-            parser.add_argument(flag, dest=f.name, action="store_false", help=meta["help"])
+        if kind in ("negate", "switch"):
+            parser.add_argument(flag, dest=f.name, help=meta["help"],
+                                action="store_false" if kind == "negate" else "store_true")
             continue
         shown = "" if f.default in (None, "") else f" ({_shown(f.default, kind)})"
         parser.add_argument(flag, dest=f.name, required=f.name in required,

@@ -39,6 +39,7 @@ from sim.config import Fleet
 from sim.moves import pick_best, pick_random
 from sim.team import Team
 
+from ..escape import LoopEscape
 from ..greedy import GreedyPolicy
 from ..registry import SHIPPED_PREFIX
 from .checkpoint import TEAMS, TORCH_READ_ERRORS, FleetCheckpoint, load_checkpoint, save_checkpoint
@@ -75,6 +76,7 @@ class Slot:
     env: CleanupEnv
     greedy: GreedyPolicy
     team_agents: dict[str, np.ndarray]
+    escape: LoopEscape | None = None  # TrainConfig.act_escape: acting overrides loops as flown
     features: Features | None = None
     last_state: dict[str, np.ndarray] = field(default_factory=dict)
     # the last n_step steps (states, actions, rewards, done) not yet stored as transitions
@@ -298,6 +300,9 @@ class Trainer:
                                  for n in TEAMS})
         env.reset(self._train_seeds(n_envs))
         slot.greedy.reset(env.state)
+        if self.cfg.act_escape:
+            slot.escape = LoopEscape()
+            slot.escape.reset(env.state)
         slot.features = self._observe(env)
         slot.last_state = self._store_states(slot, slot.features)
         return slot
@@ -305,13 +310,16 @@ class Trainer:
     # -- acting ----------------------------------------------------------------------------
     def choose(self, slot: Slot, features: Features, epsilon: float,
                prefill: bool = False) -> np.ndarray:
-        """Masked actions: greedy in Q, or exploratory per agent with probability epsilon
-        (while a greedy-guided replay is prefilled: Greedy's)."""
+        """Masked actions: greedy in Q (with ``act_escape``, in the loop escape's scores), or
+        exploratory per agent with probability epsilon (while a greedy-guided replay is
+        prefilled: Greedy's)."""
         state = slot.env.state
         n_envs, n_agents = state.positions.shape
         if prefill and self.cfg.variant == "greedy-guided":
             return slot.greedy.act(state)
         q = team_q_values({n: torch_q(t.net) for n, t in self.teams.items()}, features, state.fleet.team)
+        if slot.escape is not None:
+            q = slot.escape.scores(state, q)
         explore = self.rng.random((n_envs, n_agents)) < epsilon
         guided = self.cfg.variant == "greedy-guided"
         use_greedy = explore & (self.rng.random((n_envs, n_agents)) < 0.5) if guided else None
@@ -386,6 +394,8 @@ class Trainer:
             p.episodes += len(finished)
             env.reset(self._train_seeds(len(finished)), finished)
             slot.greedy.reset(env.state, finished)
+            if slot.escape is not None:
+                slot.escape.reset(env.state, finished)
         slot.features = self._observe(env)
         next_ids = self._store_states(slot, slot.features)
         self._store_transitions(slot, actions, result.rewards, done, next_ids)

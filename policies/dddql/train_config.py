@@ -19,7 +19,7 @@ def knob(default: Any, help: str, *, flag: str | None = None, kind: str | None =
     """A TrainConfig field with its command-line flag and help text: ``trashfleet train`` is
     generated from these (one declaration per knob). ``flag`` defaults to the field name with
     dashes; ``kind`` "duration" takes 2h / 45m / 90s for seconds, "negate" makes a True
-    default a --no-... switch."""
+    default a --no-... switch and "switch" a False default a flag that sets it."""
     return field(default=default,
                  metadata={"help": help, "flag": flag, "kind": kind, "choices": choices})
 
@@ -78,6 +78,9 @@ class TrainConfig:
     ray_actors: int = knob(2, "Ray: acting processes, one CPU each, --envs episodes each")
     rollout_steps: int = knob(10, "Ray: batched env steps an actor sends per chunk")
     weights_every: int = knob(100, "Ray: learner updates between weight broadcasts")
+    act_escape: bool = knob(False, "act with the loop escape, as the flown fleet does (the "
+                            "replay then holds the states that fleet visits; validation always "
+                            "flies with it)", kind="switch")
     channels: int = knob(32, "network: convolution channels")
     hidden: int = knob(256, "network: hidden units")
     scalar_set: str = knob("base", "network scalars: base (4), move-hints (+ d(p) now and per "
