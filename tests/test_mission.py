@@ -420,9 +420,9 @@ async def test_a_start_that_fails_half_way_leaves_no_boat_armed_in_manual(pond, 
     assert read_log(tmp_path / "mission.jsonl").end["reason"].startswith("error: ")
 
 
-def test_a_move_a_boat_could_not_sail_is_not_offered_to_it_again(pond) -> None:
-    """A boat sent on a move that is still on the node it left a step later (a pontoon's
-    corner in the way) gets another move; the boats that moved keep every move."""
+def _first_plan_from_the_launch_nodes(pond):
+    """A Greedy planner's first plan with every boat on its launch node's centre: the core,
+    the boats' lat/lon, who is present, the plan and which boats it moves (two or more)."""
     import numpy as np
 
     from planner.core import PlannerCore
@@ -436,6 +436,16 @@ def test_a_move_a_boat_could_not_sail_is_not_offered_to_it_again(pond) -> None:
     first = core.plan(start, present, {})
     moving = np.flatnonzero(first.targets != first.cells)
     assert len(moving) >= 2
+    return core, start, present, first, moving
+
+
+def test_a_move_a_boat_could_not_sail_is_not_offered_to_it_again(pond) -> None:
+    """A boat sent on a move that is still on the node it left a step later (a pontoon's
+    corner in the way) gets another move; the boats that moved keep every move."""
+    import numpy as np
+
+    core, start, present, first, moving = _first_plan_from_the_launch_nodes(pond)
+    w = core.grid.shape[1]
     stuck, free = int(moving[0]), int(moving[1])
     core.note_sent(first, np.ones(len(pond.vehicles), bool))
     now = start.copy()
@@ -457,19 +467,10 @@ def test_a_boat_that_made_way_but_did_not_arrive_keeps_its_move(pond) -> None:
     """Still on the node it left, but a third of a cell nearer its target (a slow boat, a step
     timeout too short): that is not an obstacle, the move stays offered; a boat that made no
     way at all has it blocked."""
-    import numpy as np
+    from planner.core import MIN_WAY_CELLS
 
-    from planner.core import MIN_WAY_CELLS, PlannerCore
-    from policies.greedy import GreedyPolicy
-
-    core = PlannerCore(pond, GreedyPolicy(seed=0))
+    core, start, present, first, moving = _first_plan_from_the_launch_nodes(pond)
     w = core.grid.shape[1]
-    start = np.array([pond.geo.cell_to_latlon(*divmod(int(c), w))
-                      for c in core.snap(_deploy_latlon(pond))], float)
-    present = np.ones(len(pond.vehicles), bool)
-    first = core.plan(start, present, {})
-    moving = np.flatnonzero(first.targets != first.cells)
-    assert len(moving) >= 2
     slow, stopped = int(moving[0]), int(moving[1])
     core.note_sent(first, present)
     now = start.copy()
