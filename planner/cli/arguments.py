@@ -18,7 +18,8 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
         "--preset",
         default="paper",
         help="world parameter set: paper (default; docs/world.md), paper_text (scout radius 6) or "
-        "authors_code (the authors' code's reset rule: launch discs not marked covered)",
+        "authors_code (the two rules of the authors' code that move results: launch discs not "
+        "marked covered at reset, scouts hop one-cell strips of land)",
     )
     parser.add_argument(
         "--scout-radius", type=float, help="scout vision radius in cells (paper preset: 4)"
