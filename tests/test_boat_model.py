@@ -83,3 +83,25 @@ def test_a_boat_that_falls_behind_its_speed_up_simulates_at_most_a_few_ticks_at_
     assert abs(late - (4.0 + 0.1 * 200.0)) < 1e-6  # 0.1 s of wall simulated, not 10 s
     boat._sim_now = late
     assert abs(boat._sim_clock(110.02, 0.1) - (late + 0.02 * 200.0)) < 1e-6  # on from there
+
+
+def test_a_stall_is_not_called_a_machine_that_cannot_keep_up_but_a_lasting_lag_is(caplog) -> None:
+    import logging
+
+    from sim.sitl.boat import SLOW_WARN_MIN_S
+
+    boat = SitlBoat(1, (50.0, -4.0), speedup=50.0, tick_hz=50.0)
+    boat._wall0 = boat._started_wall = 100.0
+    wall, tick = 100.0, 0.02
+    with caplog.at_level(logging.WARNING, logger="sim.sitl.boat"):
+        wall += 0.5  # one half-second pause of the event loop (a policy loading)
+        boat._sim_now = boat._sim_clock(wall, 5 * tick)
+        for _ in range(500):  # then 10 s on time
+            wall += tick
+            boat._sim_now = boat._sim_clock(wall, 5 * tick)
+        assert "cannot keep up" not in caplog.text
+        for _ in range(200):  # then every tick takes three times its period
+            wall += 3 * 5 * tick
+            boat._sim_now = boat._sim_clock(wall, 5 * tick)
+    warnings = [r for r in caplog.records if "cannot keep up" in r.getMessage()]
+    assert len(warnings) == 1 and boat._slipped_s > SLOW_WARN_MIN_S

@@ -138,6 +138,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 LOOPBACK = "127.0.0.1"
+# a boat says it cannot keep up once the wall time its clock gave up is more than this many
+# seconds and this share of the time it has run (less is a stall, not an overloaded machine)
+SLOW_WARN_MIN_S = 1.0
+SLOW_WARN_SHARE = 0.05
 REQUEST_STYLES = ("request", "request_int")
 
 _SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC; signing timestamps count 10 us from there
@@ -306,6 +310,8 @@ class SitlBoat(_FenceBehaviour, _Telemetry, _Commands, _MissionProtocol, _ParamP
         self._avoid_limiting = False
         self._fence_geometry = None
         self._warned_slow = False
+        self._slipped_s = 0.0  # wall seconds the clock gave up (ticks that could not keep up)
+        self._started_wall = 0.0
         self._edges_near = PolygonEdges()
         self._param_queue: list[int] = []
         self._port = port
@@ -360,7 +366,7 @@ class SitlBoat(_FenceBehaviour, _Telemetry, _Commands, _MissionProtocol, _ParamP
     async def start(self) -> None:
         """Bind the endpoint (127.0.0.1 only) and start simulating."""
         loop = asyncio.get_running_loop()
-        self._wall0 = loop.time()
+        self._wall0 = self._started_wall = loop.time()
         if self.transport == "udp":
             self._udp, _ = await loop.create_datagram_endpoint(
                 lambda: _Datagrams(self), local_addr=(LOOPBACK, self._port))
@@ -558,11 +564,22 @@ class SitlBoat(_FenceBehaviour, _Telemetry, _Commands, _MissionProtocol, _ParamP
         behind = wall - self._wall0 - self._sim_now / self.speedup - max_wall_s
         if behind > 0:
             self._wall0 += behind
-            if not self._warned_slow:
-                self._warned_slow = True
-                log.warning("simulated boat %d: the machine cannot keep up with a %gx "
-                            "speed-up; the boat runs slower than that", self.sysid, self.speedup)
+            self._slipped_s += behind
+            self._warn_if_slow(wall)
         return (wall - self._wall0) * self.speedup
+
+    def _warn_if_slow(self, wall: float) -> None:
+        """Say once that the boat runs slower than its speed-up, when the wall time it gave up
+        is more than a stall's worth: one pause of the event loop (a policy loading, a
+        garbage collection) is not a machine that cannot keep up."""
+        if self._warned_slow:
+            return
+        elapsed = wall - self._started_wall
+        if self._slipped_s > max(SLOW_WARN_MIN_S, SLOW_WARN_SHARE * elapsed):
+            self._warned_slow = True
+            log.warning("simulated boat %d: the machine cannot keep up with a %gx speed-up; the "
+                        "boat runs slower than that (%.1f s of %.0f s of wall time lost)",
+                        self.sysid, self.speedup, self._slipped_s, elapsed)
 
     def _step(self, dt: float, sim_now: float) -> None:
         self._boot_events(sim_now)
