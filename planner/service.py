@@ -70,11 +70,8 @@ def configure_logging(folder: Path, level: str = "WARNING") -> Path:
         raise ValueError(f"log level must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOG_FILE
+    release_logging()
     root = logging.getLogger()
-    for handler in list(root.handlers):
-        if getattr(handler, "_trashfleet", False):
-            root.removeHandler(handler)
-            handler.close()
     console = logging.StreamHandler()
     console.setLevel(level.upper())
     file = logging.FileHandler(path)
@@ -85,6 +82,16 @@ def configure_logging(folder: Path, level: str = "WARNING") -> Path:
         root.addHandler(handler)
     root.setLevel(min(h.level for h in (console, file)))
     return path
+
+
+def release_logging() -> None:
+    """Remove and close the handlers :func:`configure_logging` added (planner.log is flushed
+    and closed; a later command or test does not write to this one's streams)."""
+    root = logging.getLogger()
+    for handler in list(root.handlers):
+        if getattr(handler, "_trashfleet", False):
+            root.removeHandler(handler)
+            handler.close()
 
 
 def operational_error(exc: BaseException) -> str | None:

@@ -266,6 +266,12 @@ def test_sim_then_replay(tmp_path, capsys) -> None:
     assert cli.main(argv) == 0
     printed = capsys.readouterr().out
     assert "4 steps (completed)" in printed and "PTC" in printed
+    # the command's log handlers went with it: planner.log is closed, nothing later writes to
+    # this command's stderr
+    import logging
+
+    assert not [h for h in logging.getLogger().handlers if getattr(h, "_trashfleet", False)]
+    assert (out / "planner.log").is_file()
     report = json.loads((out / "report.json").read_text())
     assert report["steps"] == 4 and 0 <= report["ptc"] <= 100
     assert cli.main(["replay", str(out / "mission.jsonl"), "--png", str(tmp_path / "r.png")]) == 0

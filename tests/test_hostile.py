@@ -96,9 +96,13 @@ async def test_a_compromised_boat_cannot_crash_blind_or_speak_for_others(pond, t
     def attack(_mission, fleet):
         session = keep(fleet, fleet.open_client("boat", "scout-1"))
         prefix = fleet.site.key_prefix
-        own = session.declare_publisher(f"{prefix}/vehicles/scout-1/detections")
-        other = session.declare_publisher(f"{prefix}/vehicles/scout-2/detections")
-        fake_model = session.declare_publisher(f"{prefix}/model")
+        # blocking under congestion: zenoh's default drops a put that finds its queue full
+        # (the 10 MB frame fills it), and what is tested is what the planner does with each
+        # frame, not whether the attacker's own session sent it
+        block = {"congestion_control": zenoh.CongestionControl.BLOCK}
+        own = session.declare_publisher(f"{prefix}/vehicles/scout-1/detections", **block)
+        other = session.declare_publisher(f"{prefix}/vehicles/scout-2/detections", **block)
+        fake_model = session.declare_publisher(f"{prefix}/model", **block)
         session.declare_queryable(f"{prefix}/model", lambda q: q.reply(
             f"{prefix}/model", b'{"schema": "trashfleet.model/1", "fake": true}'))
         point = {"lat": 50.3459, "lon": -4.1486, "confidence": 0.99}

@@ -127,7 +127,13 @@ def _resumed_site_path(args: argparse.Namespace) -> str | None:
 def _run_service(args: argparse.Namespace, out: Path, coro: Any) -> Any:
     """Run a mission coroutine: logging into ``out``, signals, one-line operational errors.
     Returns the coroutine's result, or an int exit status when it was stopped by a signal."""
-    from planner.service import Interrupted, configure_logging, operational_error, run_until_signal
+    from planner.service import (
+        Interrupted,
+        configure_logging,
+        operational_error,
+        release_logging,
+        run_until_signal,
+    )
 
     log_file = configure_logging(out, args.log_level)
     try:
@@ -141,6 +147,8 @@ def _run_service(args: argparse.Namespace, out: Path, coro: Any) -> Any:
         if line is None:
             raise
         raise CliError(f"{line} (log: {log_file})") from None
+    finally:
+        release_logging()
 
 
 def _run_sim(args: argparse.Namespace) -> int:
