@@ -43,6 +43,7 @@ class StepPlan:
     """What one planner step decided (arrays over the fleet's agents, in site order)."""
 
     step: int
+    latlon: np.ndarray  # (N, 2) where the boats were when the plan was made
     cells: np.ndarray
     present: np.ndarray
     actions: np.ndarray
@@ -76,9 +77,7 @@ class PlannerCore:
         self.moves = MoveTables(self.grid, self.fleet)
         self.belief = SharedBelief(self.grid, self.fleet, 1)
         self.step = 0
-        # the last plan, who got it and where the boats were when it was made
-        self._sent: tuple[StepPlan, np.ndarray, np.ndarray] | None = None
-        self._planned_from: np.ndarray | None = None  # (N, 2) lat/lon the last plan started from
+        self._sent: tuple[StepPlan, np.ndarray] | None = None  # the last plan and who got it
         self.blocked_moves: list[tuple[int, int, int]] = []  # (agent, cell, action), in order
 
     def restore_blocked_moves(self, moves: np.ndarray) -> None:
@@ -96,8 +95,7 @@ class PlannerCore:
 
     def note_sent(self, plan: StepPlan, sent: np.ndarray) -> None:
         """Which boats took ``plan``'s waypoints (the next :meth:`plan` checks they moved)."""
-        assert self._planned_from is not None, "note_sent follows plan"
-        self._sent = (plan, np.asarray(sent, bool).copy(), self._planned_from)
+        self._sent = (plan, np.asarray(sent, bool).copy())
 
     def snap(self, latlon: np.ndarray) -> np.ndarray:
         """(N, 2) lat/lon -> (N,) flat water cells (off-grid or over land: the nearest water)."""
@@ -145,7 +143,6 @@ class PlannerCore:
         """
         cells = self.snap(latlon)
         blocked = self._block_unsailed_moves(cells, present, latlon)
-        self._planned_from = np.array(latlon, float, copy=True)
         items, accepted, rejected = self.item_cells(frames)
         self._fuse(cells, present, items)
         state = FleetState(self.grid, self.fleet, self.moves, cells[None], self.belief,
@@ -153,8 +150,8 @@ class PlannerCore:
         actions = self.policy.act(state)[0]
         targets = apply_moves(self.moves, cells[None], actions[None])[0]
         target_latlon, refused = self._waypoints(targets, cells)
-        plan = StepPlan(self.step, cells, present.copy(), actions, targets, target_latlon,
-                        accepted, rejected, refused, blocked)
+        plan = StepPlan(self.step, np.array(latlon, float), cells, present.copy(), actions,
+                        targets, target_latlon, accepted, rejected, refused, blocked)
         self.step += 1
         return plan
 
@@ -164,12 +161,12 @@ class PlannerCore:
         way towards the target."""
         if self._sent is None:
             return []
-        last, sent, before = self._sent
+        last, sent = self._sent
         self._sent = None
         stuck = sent & present & last.present & (last.targets != last.cells) & (cells == last.cells)
         blocked = []
         for i in np.flatnonzero(stuck):
-            if self._made_way(before[i], latlon[i], last.target_latlon[i]):
+            if self._made_way(last.latlon[i], latlon[i], last.target_latlon[i]):
                 continue
             self.moves.block(int(i), int(last.cells[i]), int(last.actions[i]))
             self.blocked_moves.append((int(i), int(last.cells[i]), int(last.actions[i])))

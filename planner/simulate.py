@@ -13,8 +13,6 @@ import contextlib
 import dataclasses
 import json
 import logging
-import random
-import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +28,7 @@ from sim.metrics import mse_paper, mse_plain
 from sim.sitl.ardupilot import ArduPilotBoat, resolve_ardurover
 from sim.sitl.boat import SitlBoat
 from sim.sitl.boat_model import BoatParams
+from sim.sitl.ports import free_port
 from sim.team import Team
 
 from .bus import ZenohBus
@@ -91,35 +90,6 @@ class SimReport:
         return (f"{self.site}: {self.steps} steps ({self.reason}) in {self.wall_s:.1f} s wall; "
                 f"PTC {self.ptc:.1f}% ({self.collected}/{self.total} items), MSE (paper) "
                 f"{self.mse_paper:.4f}, MSE plain {self.mse_plain:.5f}{fell_short}; log {self.log}")
-
-
-# Ports handed out for loopback links lie below the ephemeral ranges (Linux 32768-60999, BSD and
-# Windows 49152-65535) that outgoing connections and bind(0) draw from: a port found free there
-# could be taken by any connect() before its link binds it (Ray's workers take 10002-19999).
-FREE_PORTS = range(20000, 32768)
-_handed_out: set[int] = set()  # never the same port twice in one process
-_pick = random.SystemRandom()
-
-
-def free_port() -> int:
-    """A loopback port that is free now for both TCP and UDP (one check serves a Zenoh endpoint
-    and a udpin link alike) and that this process has not handed out before."""
-    for _ in range(200):
-        port = _pick.choice(FREE_PORTS)
-        if port not in _handed_out and all(_bindable(port, kind) for kind in
-                                           (socket.SOCK_STREAM, socket.SOCK_DGRAM)):
-            _handed_out.add(port)
-            return port
-    raise OSError(f"no free loopback port in {FREE_PORTS.start}-{FREE_PORTS.stop - 1} after 200 tries")
-
-
-def _bindable(port: int, kind: socket.SocketKind) -> bool:
-    with socket.socket(socket.AF_INET, kind) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
 
 
 def on_free_ports(site: Site) -> tuple[Site, list[str]]:

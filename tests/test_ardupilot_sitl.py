@@ -28,9 +28,9 @@ from planner.autopilot_setup import waypoint_radius_m
 from planner.field_run import run_mission
 from planner.mission import MissionOptions
 from planner.mission_log import read_log
-from planner.simulate import free_port
 from planner.site import Site, load_site
 from sim.sitl.ardupilot import ArduPilotBoat
+from sim.sitl.ports import free_port
 from tests.ardupilot_fixtures import need_sitl
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")  # the boats live in the module's loop

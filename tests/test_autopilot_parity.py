@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.sitl.boat import SitlBoat
 from sim.sitl.boat_model import BoatParams
+from sim.sitl.ports import port_free
 from tests.autopilot_probe import Link, Probe, distance_m, offset, run_probe
 
 SITL = Path(__file__).resolve().parents[2] / "shared" / "sitl"
@@ -268,19 +269,10 @@ def free_sitl_instance() -> int:
     for instance in range(20, 80):
         tcp = [5760 + 10 * instance + k for k in (0, 2, 3)]
         udp = [5501 + 10 * instance]  # SITL's RC input
-        if all(_free(port, socket.SOCK_STREAM) for port in tcp) and \
-                all(_free(port, socket.SOCK_DGRAM) for port in udp):
+        if all(port_free(port, socket.SOCK_STREAM) for port in tcp) and \
+                all(port_free(port, socket.SOCK_DGRAM) for port in udp):
             return instance
     raise RuntimeError("no free SITL instance between 20 and 79")
-
-
-def _free(port: int, kind: int) -> bool:
-    with socket.socket(socket.AF_INET, kind) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
 
 
 def probe_sitl(folder: Path) -> dict[str, Any]:

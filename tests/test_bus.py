@@ -37,8 +37,8 @@ from planner.messages import (
     PlanTarget,
     Run,
 )
-from planner.simulate import free_port
 from planner.site import load_site
+from sim.sitl.ports import free_port
 
 PREFIX = "trashfleet/test-basin"
 LIMIT_S = 10.0  # per test; a healthy run takes well under a second each

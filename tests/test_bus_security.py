@@ -30,7 +30,7 @@ from planner.bus_security import (
     boat_user,
     generate_credentials,
 )
-from planner.simulate import free_port
+from sim.sitl.ports import free_port
 
 PREFIX = "trashfleet/secure-basin"
 KEYS = BusKeys(PREFIX)

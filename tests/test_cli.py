@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from planner import cli
-from planner.simulate import free_port
+from sim.sitl.ports import free_port
 
 
 @pytest.fixture

@@ -43,7 +43,7 @@ def test_free_ports_are_distinct_free_both_ways_and_below_the_ephemeral_range() 
     lies where no outgoing connection's own port is drawn from in the meantime."""
     import socket
 
-    from planner.simulate import free_port
+    from sim.sitl.ports import free_port
 
     ports = [free_port() for _ in range(64)]
     assert len(set(ports)) == len(ports)

@@ -33,7 +33,7 @@ from planner.messages import (  # noqa: E402
     VehicleStatus,
 )
 from planner.mission_log import MissionLog  # noqa: E402
-from planner.simulate import SimOptions, free_port, simulate  # noqa: E402
+from planner.simulate import SimOptions, simulate  # noqa: E402
 from planner.site import load_site  # noqa: E402
 from planner.view_replay import replay_messages  # noqa: E402
 from planner.view_server import (  # noqa: E402
@@ -44,6 +44,7 @@ from planner.view_server import (  # noqa: E402
     live_view,
 )
 from planner.view_state import Projector  # noqa: E402
+from sim.sitl.ports import free_port  # noqa: E402
 
 POND = Path(__file__).parent / "fixtures_site" / "mission_pond.yaml"
 CHROMIUM = Path("/usr/bin/chromium")

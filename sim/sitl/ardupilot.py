@@ -34,7 +34,6 @@ import contextlib
 import logging
 import os
 import signal
-import socket
 import time
 from collections.abc import Collection, Mapping
 from pathlib import Path
@@ -43,6 +42,7 @@ from typing import IO, Self
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .boat import signature, signing_timestamp_now
+from .ports import port_free
 
 log = logging.getLogger(__name__)
 
@@ -115,18 +115,6 @@ def instance_ports(instance: int) -> tuple[int, ...]:
     return tuple(BASE_PORT + PORT_STRIDE * instance + k for k in SERIAL_OFFSETS)
 
 
-def _tcp_port_free(port: int) -> bool:
-    # SO_REUSEADDR as SITL binds: a port held only by TIME_WAIT connections of an earlier
-    # run is free for it, one with a listener is not.
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((LOOPBACK, port))
-        except OSError:
-            return False
-    return True
-
-
 def claim_instance(avoid: Collection[int] = ()) -> int:
     """The lowest SITL instance number, not in ``avoid`` nor handed out here, whose TCP ports
     are all free on 127.0.0.1; :func:`release_instance` gives it back. Another process may
@@ -134,7 +122,8 @@ def claim_instance(avoid: Collection[int] = ()) -> int:
     for instance in range(MAX_INSTANCE):
         if instance in _claimed or instance in avoid:
             continue
-        if all(map(_tcp_port_free, instance_ports(instance))):
+        # as SITL binds (SO_REUSEADDR): an earlier run's TIME_WAIT does not hold a port
+        if all(port_free(port, reuse_address=True) for port in instance_ports(instance)):
             _claimed.add(instance)
             return instance
     raise ArduPilotError(f"no free ArduPilot SITL instance: TCP ports {BASE_PORT}-"
