@@ -100,6 +100,7 @@ def operational_error(exc: BaseException) -> str | None:
     import zenoh
 
     from bridge import BridgeError
+    from policies.dddql.checkpoint import CheckpointError
 
     from .bus_security import SecurityConfigError
     from .mission_log import MissionLogError
@@ -112,7 +113,8 @@ def operational_error(exc: BaseException) -> str | None:
     if isinstance(exc, zenoh.ZError):
         return (f"Zenoh: {_first_line(exc)} (check the site's zenoh endpoints: a port in use, "
                 "an address that is not this machine's, or a missing certificate)")
-    if isinstance(exc, (BridgeError, MissionLogError, MissionStateError, SecurityConfigError)):
+    if isinstance(exc, (BridgeError, MissionLogError, MissionStateError, SecurityConfigError,
+                        CheckpointError)):  # a fleet file given by --policy or the site
         return _first_line(exc)
     if isinstance(exc, OSError):
         return f"{exc.strerror or exc}{f': {exc.filename}' if exc.filename else ''}"

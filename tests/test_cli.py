@@ -346,6 +346,16 @@ def test_sim_on_a_mavlink_port_in_use_is_one_line_exit_2(tmp_path, capsys):
     assert json.loads(log[-1])["reason"].startswith("error: ")  # the end record says why
 
 
+def test_sim_with_a_damaged_fleet_file_is_one_line_exit_2(tmp_path, capsys):
+    bad = tmp_path / "fleet.pt"
+    bad.write_bytes(b"not a checkpoint")
+    status = cli.main(["sim", "--site", str(POND), "--policy", str(bad), "--steps", "1",
+                       "--no-progress", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2
+    assert len(err) == 1 and f"cannot read checkpoint {bad}" in err[0], err
+
+
 def test_resume_without_a_saved_state_is_one_line_exit_2(tmp_path, capsys):
     status = cli.main(["sim", "--resume", str(tmp_path), "--site", str(POND), "--no-progress"])
     assert status == 2

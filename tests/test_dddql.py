@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -13,8 +14,10 @@ import torch
 from scipy.stats import chisquare
 
 from policies.dddql.checkpoint import (
+    CheckpointError,
     FleetCheckpoint,
     load_checkpoint,
+    resolve_checkpoint,
     save_checkpoint,
     shipped_checkpoints,
 )
@@ -296,6 +299,27 @@ def test_broken_checkpoint_is_a_clear_error(tmp_path):
         load_checkpoint(bad)
     with pytest.raises(ValueError, match="neither a file nor a shipped checkpoint"):
         load_checkpoint(tmp_path / "missing.pt")
+
+
+@pytest.mark.parametrize("damage", ["no networks", "one team", "networks a list", "no network",
+                                    "foreign network key", "wrong weights", "bad world"])
+def test_a_checkpoint_of_the_right_format_but_wrong_content_is_a_clear_error(tmp_path, damage):
+    """A file that says it is a fleet but is not one (damaged, or written by something else)
+    is refused naming the file, whoever loads it (--init, --checkpoint, --policy, a site)."""
+    good = torch.load(resolve_checkpoint("generalist"), weights_only=True)
+    payload = {
+        "no networks": {**good, "networks": {}},
+        "one team": {**good, "networks": {"scout": good["networks"]["scout"]}},
+        "networks a list": {**good, "networks": [1, 2]},
+        "no network": {k: v for k, v in good.items() if k != "network"},
+        "foreign network key": {**good, "network": {**good["network"], "evil": 1}},
+        "wrong weights": {**good, "networks": {"scout": {"x": torch.zeros(1)}, "cleaner": {}}},
+        "bad world": {**good, "world": {"episode_length": -1}},
+    }[damage]
+    path = tmp_path / "fleet.pt"
+    torch.save(payload, path)
+    with pytest.raises(CheckpointError, match=re.escape(f"{path}: not a usable trashfleet-dddql/1 checkpoint")):
+        load_checkpoint(path)
 
 
 def validation_ptc(policy, grid, world, episodes=32):

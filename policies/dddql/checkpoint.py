@@ -97,17 +97,39 @@ def load_checkpoint(name_or_path: str | os.PathLike) -> FleetCheckpoint:
     path = resolve_checkpoint(name_or_path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        # torch's own text suggests weights_only=False, which would run whatever the file holds
+        raise CheckpointError(f"cannot read checkpoint {path}: not a file of tensors and plain "
+                              "values (damaged, or it would run code when loaded; not loaded)") from None
     except TORCH_READ_ERRORS as exc:
         raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a {FORMAT} checkpoint")
+    try:
+        return _fleet_from(payload)
+    except (KeyError, TypeError, AttributeError, RuntimeError, ValueError) as exc:
+        # a file of the right format whose content is not a fleet (damaged, or written by
+        # something else): one error naming the file, never a traceback from deep in torch
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise CheckpointError(f"{path}: not a usable {FORMAT} checkpoint "
+                              f"({type(exc).__name__}: {detail})") from None
+
+
+def _fleet_from(payload: dict[str, Any]) -> FleetCheckpoint:
+    weights_by_team = payload["networks"]
+    if not isinstance(weights_by_team, dict) or sorted(weights_by_team) != sorted(TEAMS):
+        raise ValueError(f"expected one network per team {list(TEAMS)}, got "
+                         f"{sorted(weights_by_team) if isinstance(weights_by_team, dict) else type(weights_by_team).__name__}")
     networks = {}
-    for team, weights in payload["networks"].items():
+    for team, weights in weights_by_team.items():
         net = DuelingQNet(**payload["network"])
         net.load_state_dict(weights)
         net.eval()
         networks[team] = net
-    return FleetCheckpoint(networks, WorldConfig(**payload["world"]), payload["metadata"])
+    metadata = payload["metadata"]
+    if not isinstance(metadata, dict):
+        raise ValueError(f"metadata: expected a mapping, got {type(metadata).__name__}")
+    return FleetCheckpoint(networks, WorldConfig(**payload["world"]), metadata)
 
 
 def ship_checkpoint(
