@@ -188,6 +188,15 @@ def test_a_fine_tune_takes_its_init_checkpoints_network_shape(tiny_map, tmp_path
     assert "--init" in capsys.readouterr().err
 
 
+def test_train_into_a_file_is_one_line_and_leaves_it(tiny_map, tmp_path, capsys) -> None:
+    target = tmp_path / "notes.txt"
+    target.write_text("mine")
+    assert cli.main(["train", "--map", str(tiny_map), "--out", str(target), "--budget", "1s"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is a file, not a run folder" in err[0], err
+    assert target.read_text() == "mine"
+
+
 def test_train_errors_are_one_line(tiny_map, tmp_path, capsys) -> None:
     assert cli.main(["train", "--map", str(tiny_map), "--out", str(tmp_path), "--budget", "soon"]) == 2
     assert "argument --budget: expects a duration" in capsys.readouterr().err

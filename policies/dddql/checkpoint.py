@@ -34,6 +34,16 @@ TORCH_READ_ERRORS = (OSError, RuntimeError, EOFError, ValueError, pickle.Unpickl
 """What ``torch.load(..., weights_only=True)`` raises for a missing, damaged or code-carrying file."""
 
 
+def torch_read_problem(exc: BaseException) -> str:
+    """One line saying why ``torch.load(..., weights_only=True)`` refused a file (torch's own
+    text for a refused unpickling advises weights_only=False, which would run what it holds)."""
+    if isinstance(exc, pickle.UnpicklingError):
+        return ("not a file of tensors and plain values (damaged, or it would run code when "
+                "loaded; not loaded)")
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 class CheckpointError(ValueError):
     """A checkpoint that cannot be found or read."""
 
@@ -97,12 +107,8 @@ def load_checkpoint(name_or_path: str | os.PathLike) -> FleetCheckpoint:
     path = resolve_checkpoint(name_or_path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:
-        # torch's own text suggests weights_only=False, which would run whatever the file holds
-        raise CheckpointError(f"cannot read checkpoint {path}: not a file of tensors and plain "
-                              "values (damaged, or it would run code when loaded; not loaded)") from None
     except TORCH_READ_ERRORS as exc:
-        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from None
+        raise CheckpointError(f"cannot read checkpoint {path}: {torch_read_problem(exc)}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a {FORMAT} checkpoint")
     try:

@@ -42,7 +42,14 @@ from sim.team import Team
 from ..escape import LoopEscape
 from ..greedy import GreedyPolicy
 from ..registry import SHIPPED_PREFIX
-from .checkpoint import TEAMS, TORCH_READ_ERRORS, FleetCheckpoint, load_checkpoint, save_checkpoint
+from .checkpoint import (
+    TEAMS,
+    TORCH_READ_ERRORS,
+    FleetCheckpoint,
+    load_checkpoint,
+    save_checkpoint,
+    torch_read_problem,
+)
 from .curriculum import FleetSizes, launch_capacity, task_world, validation_maps
 from .features import Features, build_features, n_scalars
 from .inference import one_blas_thread, team_q_values, torch_q
@@ -182,8 +189,10 @@ RUN_FILES = ("train_state.pt", "best.pt", "last.pt", "log.csv")  # what a starte
 
 
 def refuse_to_overwrite_a_run(out: Path) -> None:
-    """ValueError when ``out`` already holds a training run: a fresh start there would replace
-    its checkpoints and mix its log with the new run's."""
+    """ValueError when ``out`` already holds a training run (a fresh start there would replace
+    its checkpoints and mix its log with the new run's) or is not a folder."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a run folder; nothing was changed")
     found = [name for name in RUN_FILES if (out / name).is_file()]
     if not found:
         return
@@ -201,9 +210,8 @@ def _read_train_state(path: Path) -> dict:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except TORCH_READ_ERRORS as exc:
-        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ValueError(f"cannot resume from {path}: not a training state saved by "
-                         f"'trashfleet train' ({first_line})") from None
+                         f"'trashfleet train' ({torch_read_problem(exc)})") from None
     if not isinstance(state, dict) or not {"config", "progress", "rng", "teams"} <= set(state):
         raise ValueError(f"cannot resume from {path}: not a training state saved by "
                          "'trashfleet train' (expected config, progress, rng and teams)")
