@@ -539,7 +539,8 @@ def test_a_fine_tune_scores_its_starting_fleet_first_and_keeps_it_unless_beaten(
     started = [line for line in lines if line.startswith("starting networks")]
     assert len(started) == 1, lines
     start_ptc = float(started[0].rsplit(" ", 1)[1])
-    assert result["best_validation_ptc"] >= start_ptc
+    logged_to = 0.005  # the line shows the start's score to two decimals
+    assert result["best_validation_ptc"] >= start_ptc - logged_to
     best = load_checkpoint(tmp_path / "tune" / "best.pt")
     assert best.metadata["validation_ptc"] == pytest.approx(result["best_validation_ptc"])
     with open(tmp_path / "tune" / "log.csv", newline="") as fh:
