@@ -9,6 +9,10 @@ A policy's randomness (tie breaking, PSO's draws, headings) is one stream per ep
 the policy's seed (the evaluation seed) and the episode's key (:mod:`policies.base`), so every
 per-episode result is the same whatever ``batch`` is: batching changes timing only.
 
+The paper's own episodes. With ``episodes_from="authors"`` the start cells and the trash (K,
+source, items, wind) are those the authors' evaluation script drew for its seed
+(:mod:`sim.initial_conditions`), and only the fluctuations come from the world seeds.
+
 Seed rule. Evaluation seeds live in their own range: ``EVAL_SEED_BASE + s * MAX_EPISODES + i``
 with ``EVAL_SEED_BASE = 10**17``. Training must draw its episode seeds below ``EVAL_SEED_BASE``
 (check with :func:`is_evaluation_seed`), so an evaluated episode is never one seen in training.
@@ -38,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from sim import CleanupEnv, Grid, WorldConfig
+from sim.initial_conditions import InitialConditions, authors_initial_conditions
 from sim.metrics import mean_ci, mse_paper, mse_plain
 
 from .base import Policy
@@ -109,6 +114,8 @@ class EvalResult:
         final_truth: (H, W) ground-truth counts of the recorded episode at the end.
         teams: (N,) team of each vehicle (0 scout, 1 cleaner).
         config: the WorldConfig as a dict.
+        episodes_from: ``ours`` or ``authors`` (where the initial conditions came from).
+        authors_seed: the authors' seed they were drawn with (None for ``ours``).
     """
 
     policy: str
@@ -130,6 +137,8 @@ class EvalResult:
     teams: np.ndarray
     config: dict[str, Any] = field(default_factory=dict)
     ms_per_decision_unbatched: float | None = None
+    episodes_from: str = "ours"
+    authors_seed: int | None = None
 
     @property
     def episodes(self) -> int:
@@ -147,6 +156,8 @@ class EvalResult:
             out[metric], out[f"{metric}_ci"] = float(mean), float(ci)
         out["ms_per_decision"] = self.ms_per_decision
         out["batch"] = self.batch
+        out["episodes_from"] = self.episodes_from
+        out["authors_seed"] = self.authors_seed
         out["ms_per_decision_unbatched"] = self.ms_per_decision_unbatched
         return out
 
@@ -232,11 +243,12 @@ def _run_chunk(
     seeds: np.ndarray,
     record: int | None,
     bar: _Progress | None,
+    initial: list[InitialConditions] | None = None,
 ) -> _Chunk:
     """Step a batch of episodes to the horizon; ``record`` is the index whose paths are kept."""
     n, steps = len(seeds), config.episode_length
     env = CleanupEnv(grid, config, n_envs=n, with_rewards=False)
-    env.reset(seeds)
+    env.reset(seeds, initial=initial)
     policy.reset(env.state)
     curves = {k: np.zeros((n, steps + 1)) for k in _CURVES}
     _measure(env, curves, 0, np.ones(n, bool))
@@ -284,6 +296,8 @@ def evaluate(
     progress: Any = None,
     unbatched_episodes: int = 0,
     record_episode: int = 0,
+    episodes_from: str = "ours",
+    authors_seed: int | None = None,
 ) -> EvalResult:
     """Run the evaluation protocol for one policy.
 
@@ -299,6 +313,11 @@ def evaluate(
         unbatched_episodes: if > 0, also time decisions with one episode at a time over the
             first this-many episodes (timing only: the metrics come from the batched run).
         record_episode: the episode whose vehicle paths and final trash are kept for plots.
+        episodes_from: ``ours`` (each episode drawn from its world seed) or ``authors`` (the
+            start cells and trash of the authors' evaluation with seed ``seed``, the paper's
+            own worlds; the fluctuations still come from the world seeds).
+        authors_seed: with ``episodes_from="authors"``, the authors' seed to draw them with
+            (default ``seed``): another ``seed`` then redraws only our streams on the same worlds.
 
     Returns:
         The per-episode results, curves, timing and the recorded episode.
@@ -309,6 +328,9 @@ def evaluate(
     batch = min(batch or episodes, episodes)
     if not 0 <= record_episode < episodes:
         raise ValueError(f"record_episode must be in 0..{episodes - 1}, got {record_episode}")
+    if episodes_from == "authors" and authors_seed is None:
+        authors_seed = seed
+    initial = _initial_conditions(episodes_from, grid, config, authors_seed, episodes)
     # The policy's streams are derived from the evaluation seed and each episode's key, so
     # reruns, and runs with another batch, give identical episodes.
     policy_obj = factory(seed)
@@ -319,11 +341,12 @@ def evaluate(
         for lo in range(0, episodes, batch):
             part = seeds[lo : lo + batch]
             record = record_episode - lo if lo <= record_episode < lo + len(part) else None
-            chunks.append(_run_chunk(grid, config, policy_obj, part, record, bar))
+            given = None if initial is None else initial[lo : lo + len(part)]
+            chunks.append(_run_chunk(grid, config, policy_obj, part, record, bar, given))
     finally:
         bar.close()
     wall = time.perf_counter() - start
-    unbatched = _time_unbatched(grid, config, factory, seed, seeds[:unbatched_episodes])
+    unbatched = _time_unbatched(grid, config, factory, seed, seeds[:unbatched_episodes], initial)
     recorded = next(c for c in chunks if c.paths is not None)
     assert recorded.paths is not None and recorded.final_truth is not None  # kept together
     fleet = config.fleet()
@@ -345,18 +368,38 @@ def evaluate(
         teams=fleet.team.copy(),
         config=config.model_dump(),
         ms_per_decision_unbatched=unbatched,
+        episodes_from=episodes_from,
+        authors_seed=authors_seed if episodes_from == "authors" else None,
     )
 
 
+EPISODE_SOURCES = ("ours", "authors")
+
+
+def _initial_conditions(
+    episodes_from: str, grid: Grid, config: WorldConfig, authors_seed: int | None, episodes: int
+) -> list[InitialConditions] | None:
+    """The given initial conditions of an evaluation (None: each drawn from its world seed)."""
+    if episodes_from not in EPISODE_SOURCES:
+        raise ValueError(f"episodes_from must be one of {EPISODE_SOURCES}, got {episodes_from!r}")
+    if episodes_from == "ours":
+        return None
+    if authors_seed is None or authors_seed < 0:
+        raise ValueError(f"the authors' seed must be a non-negative integer, got {authors_seed}")
+    return authors_initial_conditions(grid, config, config.fleet().n, authors_seed, episodes)
+
+
 def _time_unbatched(
-    grid: Grid, config: WorldConfig, factory: PolicyFactory, seed: int, seeds: np.ndarray
+    grid: Grid, config: WorldConfig, factory: PolicyFactory, seed: int, seeds: np.ndarray,
+    initial: list[InitialConditions] | None = None,
 ) -> float | None:
     """ms per fleet decision with E = 1 over the given episodes (None when none are given)."""
     if len(seeds) == 0:
         return None
     policy = factory(seed)
     act_s = sum(
-        _run_chunk(grid, config, policy, seeds[i : i + 1], None, None).act_s
+        _run_chunk(grid, config, policy, seeds[i : i + 1], None, None,
+                   None if initial is None else initial[i : i + 1]).act_s
         for i in range(len(seeds))
     )
     return 1000.0 * act_s / (len(seeds) * config.episode_length)

@@ -25,6 +25,7 @@ import numpy as np
 from .belief import SharedBelief
 from .config import Fleet, WorldConfig
 from .grid import Grid
+from .initial_conditions import InitialConditions
 from .moves import MoveTables, apply_moves, resolve_moves
 from .observation import Observation, build_observation
 from .rewards import rewards
@@ -97,6 +98,16 @@ class CleanupEnv:
             )
         return self.grid.flat_of(cells)
 
+    def _given_starts(self, starts: np.ndarray) -> np.ndarray:
+        """Start cells handed in with initial conditions, checked as the draw guarantees."""
+        starts = np.asarray(starts, np.int64)
+        if starts.shape != (self.fleet.n,) or len(set(starts.tolist())) != self.fleet.n:
+            raise ValueError(f"initial start cells {starts.tolist()}: expected {self.fleet.n} "
+                             "distinct cells, one per vehicle")
+        if not np.isin(starts, self.grid.water_flat).all():
+            raise ValueError(f"initial start cells {starts.tolist()}: expected water cells")
+        return starts
+
     # -- state -------------------------------------------------------------------------------
     @property
     def state(self) -> FleetState:
@@ -117,19 +128,33 @@ class CleanupEnv:
 
     # -- dynamics ----------------------------------------------------------------------------
     def reset(
-        self, seeds: Sequence[int] | np.ndarray, envs: Sequence[int] | np.ndarray | None = None
+        self,
+        seeds: Sequence[int] | np.ndarray,
+        envs: Sequence[int] | np.ndarray | None = None,
+        initial: Sequence[InitialConditions] | None = None,
     ) -> None:
-        """Start new episodes from seeds (all episodes, or the given ones)."""
+        """Start new episodes from seeds (all episodes, or the given ones).
+
+        Args:
+            seeds: one world seed per episode; its generator draws everything random.
+            envs: the episodes (rows) to reset (default all).
+            initial: per episode, start cells, source, items and wind to use instead of
+                drawing them (the authors' episodes, :mod:`sim.initial_conditions`); the
+                seed's generator then draws only the fluctuations.
+        """
         rows = np.arange(self.n_envs) if envs is None else np.asarray(envs, np.int64)
         seed_arr = np.asarray(seeds, np.int64).reshape(-1)
         if len(seed_arr) != len(rows):
             raise ValueError(f"reset got {len(seed_arr)} seeds for {len(rows)} episodes")
+        if initial is not None and len(initial) != len(rows):
+            raise ValueError(f"reset got {len(initial)} initial conditions for {len(rows)} episodes")
         if len(rows) == 0:
             return
         rngs = [episode_rng(s) for s in seed_arr]
-        for e, rng in zip(rows, rngs, strict=True):
-            self.positions[e] = rng.choice(self.starts, self.fleet.n, replace=False)
-        self.trash.reset(rows, rngs)
+        for i, (e, rng) in enumerate(zip(rows, rngs, strict=True)):
+            self.positions[e] = (rng.choice(self.starts, self.fleet.n, replace=False)
+                                 if initial is None else self._given_starts(initial[i].starts))
+        self.trash.reset(rows, rngs, initial)
         self.seeds[rows] = seed_arr
         self.episode_keys[rows] = [policy_key(s) for s in seed_arr]
         self.t[rows] = 0

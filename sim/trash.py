@@ -7,10 +7,13 @@ generator, so a policy can never change the world by drawing random numbers itse
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from .config import WorldConfig
 from .grid import SHORE_LOOKUP_SIDE, Grid
+from .initial_conditions import InitialConditions
 
 # How far inside a water cell a pushed-back item lands (the cell edge is at 0.5).
 SHORE_INSET = 0.49
@@ -85,6 +88,18 @@ def _nearest_water(points: np.ndarray, cells: np.ndarray, grid: Grid) -> np.ndar
     return out
 
 
+def draw_trash(
+    rng: np.random.Generator, grid: Grid, config: WorldConfig
+) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+    """One episode's source cell, (K, 2) item points as drawn and wind (docs/world.md)."""
+    source = grid.water_cells[rng.integers(len(grid.water_cells))]
+    k = int(np.rint(rng.normal(config.trash_mean, config.trash_std)))
+    k = config.trash_fallback if k <= 0 else k
+    items = rng.normal(source, np.sqrt(config.source_variance), size=(k, 2))
+    wind = (rng.uniform(*config.wind_row), rng.uniform(*config.wind_col))
+    return source, items, wind
+
+
 class TrashField:
     """Trash of E episodes at once, padded to a shared item capacity.
 
@@ -112,17 +127,26 @@ class TrashField:
     def capacity(self) -> int:
         return self.pos.shape[1]
 
-    def reset(self, envs: np.ndarray, rngs: list[np.random.Generator]) -> None:
-        """Draw new trash for the given episodes, each from its own generator."""
+    def reset(
+        self,
+        envs: np.ndarray,
+        rngs: list[np.random.Generator],
+        initial: Sequence[InitialConditions] | None = None,
+    ) -> None:
+        """New trash for the given episodes, each from its own generator.
+
+        Args:
+            envs: the episodes (rows) to reset.
+            rngs: one generator per episode; it draws the source, items and wind (unless
+                ``initial`` gives them) and then every step's fluctuation.
+            initial: per episode, the source, items and wind to start from instead.
+        """
         cfg, grid = self.config, self.grid
         drawn = []
-        for rng in rngs:
-            source = grid.water_cells[rng.integers(len(grid.water_cells))]
-            k = int(np.rint(rng.normal(cfg.trash_mean, cfg.trash_std)))
-            k = cfg.trash_fallback if k <= 0 else k
-            items = rng.normal(source, np.sqrt(cfg.source_variance), size=(k, 2))
-            wind = (rng.uniform(*cfg.wind_row), rng.uniform(*cfg.wind_col))
-            noise = rng.uniform(-cfg.fluctuation, cfg.fluctuation, (cfg.episode_length, k, 2))
+        for i, rng in enumerate(rngs):
+            source, items, wind = (draw_trash(rng, grid, cfg) if initial is None else
+                                   (initial[i].source, initial[i].items, initial[i].wind))
+            noise = rng.uniform(-cfg.fluctuation, cfg.fluctuation, (cfg.episode_length, len(items), 2))
             drawn.append((source, items, wind, noise))
         self._ensure_capacity(max((len(d[1]) for d in drawn), default=0))
         for e, (source, items, wind, noise) in zip(envs, drawn, strict=True):

@@ -46,6 +46,37 @@ def test_eval_random_writes_json_and_pngs(tiny_map, tmp_path, capsys) -> None:
     assert all((plots / p).stat().st_size > 10_000 for p in pngs)
 
 
+def test_eval_on_the_authors_episodes_says_so_in_the_table_and_the_json(tiny_map, tmp_path,
+                                                                           capsys) -> None:
+    out = tmp_path / "authors.json"
+    argv = ["eval", "--map", str(tiny_map), "--policy", "greedy", "--episodes", "3",
+            "--episodes-from", "authors", "--set", "episode_length=10", "--out", str(out),
+            "--no-progress"]
+    assert cli.main(argv) == 0
+    assert "the authors' episodes" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert data["episodes_from"] == "authors" and data["rows"][0]["episodes_from"] == "authors"
+    assert cli.main([*argv[:-3], "--out", str(tmp_path / "ours.json"), "--episodes-from", "ours",
+                     "--no-progress"]) == 0
+    ours = json.loads((tmp_path / "ours.json").read_text())
+    assert ours["results"][0]["totals"] != data["results"][0]["totals"]
+    # --seed 5 --authors-seed 3: the same worlds as seed 3's, other draws of our streams
+    again = tmp_path / "again.json"
+    assert cli.main([*argv[:-3], "--seed", "5", "--authors-seed", "3", "--out", str(again),
+                     "--no-progress"]) == 0
+    again_data = json.loads(again.read_text())
+    assert again_data["authors_seed"] == 3 and again_data["seed"] == 5
+    assert again_data["results"][0]["totals"] == data["results"][0]["totals"]
+    assert again_data["results"][0]["starts"] == data["results"][0]["starts"]
+    capsys.readouterr()
+    for extra, why in ((["--authors-seed", "3"], "add --episodes-from authors"),
+                       (["--episodes-from", "authors", "--authors-seed", "-1"], "non-negative"),
+                       (["--suite", "heldout", "--episodes-from", "authors"], "drop --episodes-from")):
+        code = cli.main(["eval", "--map", str(tiny_map), *extra, "--no-progress"])
+        err = capsys.readouterr().err
+        assert code == 2 and why in err and len(err.strip().splitlines()) == 1, err
+
+
 def test_bad_map_path_is_a_one_line_error(tmp_path, capsys) -> None:
     code = cli.main(["eval", "--map", str(tmp_path / "missing.csv"), "--policy", "random"])
     err = capsys.readouterr().err

@@ -18,6 +18,7 @@ from policies.evaluation import (
 )
 from policies.registry import make_policy
 from sim import STAY, CleanupEnv, FleetState, Grid, WorldConfig
+from sim.initial_conditions import authors_initial_conditions
 
 
 def harbour() -> Grid:
@@ -170,6 +171,48 @@ def test_a_policy_seed_still_changes_the_streams() -> None:
     assert not np.array_equal(a.paths, b.paths)  # sailed with other draws
 
 
+# -- the authors' episodes (episodes_from="authors") ------------------------------------------
+def test_the_authors_episodes_are_the_same_at_any_batch_and_for_every_policy() -> None:
+    """The paper's own worlds are drawn once per evaluation, so batching and the policy do not
+    change them; the fluctuations still come from each episode's world seed."""
+    runs = [evaluate(harbour(), "greedy", episodes=9, seed=4, config=SHORT, batch=batch,
+                     episodes_from="authors") for batch in (1, 7, 100)]
+    for other in runs[1:]:
+        np.testing.assert_array_equal(other.ptc, runs[0].ptc)
+        np.testing.assert_array_equal(other.mse_paper, runs[0].mse_paper)
+    drawn = authors_initial_conditions(harbour(), SHORT, 4, seed=4, episodes=9)
+    np.testing.assert_array_equal(runs[0].starts, [ic.starts for ic in drawn])
+    np.testing.assert_array_equal(runs[0].totals, [len(ic.items) for ic in drawn])
+    other_policy = evaluate(harbour(), FirstAllowed, episodes=9, seed=4, config=SHORT,
+                            episodes_from="authors")
+    np.testing.assert_array_equal(other_policy.starts, runs[0].starts)
+    ours = evaluate(harbour(), "greedy", episodes=9, seed=4, config=SHORT)
+    assert not np.array_equal(ours.totals, runs[0].totals)  # other worlds than our own draw
+    assert runs[0].episodes_from == "authors" and ours.episodes_from == "ours"
+    assert EvalResult.from_dict(json.loads(runs[0].to_json())).episodes_from == "authors"
+    with pytest.raises(ValueError, match="episodes_from must be one of"):
+        evaluate(harbour(), "greedy", episodes=2, config=SHORT, episodes_from="paper")
+
+
+def test_the_authors_episodes_draw_each_quantity_from_its_own_stream() -> None:
+    """The authors' layout: one ``default_rng(seed)`` per quantity, carried on from episode to
+    episode; so a longer evaluation starts with the same worlds, and episode 0's wind is the
+    first two draws of its own generator whatever K is."""
+    grid = harbour()
+    ten = authors_initial_conditions(grid, SHORT, 4, seed=3, episodes=10)
+    five = authors_initial_conditions(grid, SHORT, 4, seed=3, episodes=5)
+    for a, b in zip(five, ten[:5], strict=True):
+        np.testing.assert_array_equal(a.items, b.items)
+        np.testing.assert_array_equal(a.starts, b.starts)
+    wind = np.random.default_rng(seed=3)
+    np.testing.assert_array_equal(ten[0].wind, [wind.uniform(0.01, 0.10), wind.uniform(-0.10, 0.10)])
+    deploy = grid.flat_of(np.array(sorted(map(tuple, grid.deploy_cells))))
+    np.testing.assert_array_equal(ten[0].starts, deploy[np.random.default_rng(seed=3).choice(4, 4, replace=False)])
+    assert len({len(ic.items) for ic in ten}) > 1 and len({tuple(ic.source) for ic in ten}) > 1
+    for ic in ten:
+        assert grid.mask[tuple(ic.source)] and len(set(ic.starts.tolist())) == 4
+
+
 # -- the authors' reset rule (preset authors_code) --------------------------------------------
 def test_authors_code_preset_from_the_eval_command_line() -> None:
     from planner import cli
@@ -185,21 +228,26 @@ def test_authors_code_preset_from_the_eval_command_line() -> None:
     assert cli.world_config(args) == WorldConfig.preset("authors_code")
 
 
+@pytest.mark.parametrize("episodes_from", ["ours", "authors"])
 @pytest.mark.parametrize(
     ("map_name", "paper_ptc"), [("acoruna_port.csv", 93.56), ("comb_port.csv", 72.11)]
 )
-def test_greedy_matches_the_paper_with_the_authors_reset_rule(map_name: str, paper_ptc: float) -> None:
-    """The paper's protocol (100 episodes, seed 3) under the authors' code's reset rule: our
-    Greedy's PTC is the paper's within our 95% CI (the tie-breaking streams alone move a
-    100-episode mean by 1.3-2.3 points, so a tighter bound would test the draws); on the open
-    Scenario A the rule itself is worth several points on the same episodes (~2 s an evaluation)."""
+def test_greedy_matches_the_paper_with_the_authors_reset_rule(
+    map_name: str, paper_ptc: float, episodes_from: str
+) -> None:
+    """The paper's protocol (100 episodes, seed 3) under the authors' code's reset rule, on our
+    episodes and on the authors' own: our Greedy's PTC is the paper's within our 95% CI (the
+    fluctuation and tie-breaking streams alone move a 100-episode mean by 1-2 points, so a
+    tighter bound would test the draws); on the open Scenario A the rule itself is worth
+    several points on the same episodes (~2 s an evaluation)."""
     from .conftest import anchor_grid
 
     grid = anchor_grid(map_name)
-    authors = evaluate(grid, "greedy", episodes=100, seed=3, config=WorldConfig.preset("authors_code"))
+    authors = evaluate(grid, "greedy", episodes=100, seed=3, config=WorldConfig.preset("authors_code"),
+                       episodes_from=episodes_from)
     row = authors.row()
     assert abs(row["ptc"] - paper_ptc) < row["ptc_ci"], row
-    if map_name == "acoruna_port.csv":
+    if map_name == "acoruna_port.csv" and episodes_from == "ours":
         spec = evaluate(grid, "greedy", episodes=100, seed=3, config=WorldConfig.preset("paper"))
         np.testing.assert_array_equal(spec.totals, authors.totals)
         assert row["ptc"] > spec.row()["ptc"] + 2.0

@@ -622,3 +622,42 @@ def test_a_scout_hops_a_strip_of_land_only_in_the_authors_world() -> None:
         tables = MoveTables(grid, config.fleet())
         assert tables.per_agent[0][int(grid.flat_of(np.array([1, 0]))), east] == target, preset
         assert tables.per_agent[1][int(grid.flat_of(np.array([1, 0]))), east] == -1, preset  # the cleaner: land
+
+
+# -- given initial conditions (the authors' episodes) ------------------------------------------
+def test_reset_from_given_initial_conditions_starts_there_and_keeps_the_items_on_water():
+    from sim.env import episode_rng
+    from sim.initial_conditions import InitialConditions
+
+    grid = grid_from_text(LAUNCH, deploy=[(1, 1), (3, 1), (5, 1), (5, 3)])
+    config = WorldConfig.preset("paper", scout_radius=2)
+    starts = grid.flat_of(np.array([(5, 3), (1, 1), (3, 1), (5, 1)]))
+    items = np.array([[2.2, 4.1], [4.0, 4.4], [-3.0, 2.0]])  # one on the pier, one off the map
+    given = InitialConditions(starts, np.array([2, 4]), items, np.array([0.05, -0.02]))
+    env = CleanupEnv(grid, config, n_envs=2)
+    env.reset([7, 8], initial=[given, given])
+    np.testing.assert_array_equal(env.positions, [starts, starts])
+    assert (env.trash.total == 3).all() and (env.trash.source == [2, 4]).all()
+    np.testing.assert_array_equal(env.trash.wind, [[0.05, -0.02]] * 2)
+    np.testing.assert_array_equal(env.trash.pos[0, :3], keep_on_water(items, grid))
+    assert grid.mask_flat[env.trash.cells()[0, :3]].all()
+    # the fluctuations are the world seed's: other seeds, other noise, the same start
+    noise = episode_rng(7).uniform(-config.fluctuation, config.fluctuation, (config.episode_length, 3, 2))
+    np.testing.assert_array_equal(env.trash.fluct[0, :, :3], noise.astype(np.float32))
+    assert not np.array_equal(env.trash.fluct[0], env.trash.fluct[1])
+    assert env.belief.model.any()  # the launch discs were fused as at any reset
+
+
+def test_reset_refuses_initial_conditions_that_no_draw_could_give():
+    from sim.initial_conditions import InitialConditions
+
+    grid = grid_from_text(LAUNCH, deploy=[(1, 1), (3, 1), (5, 1), (5, 3)])
+    env = CleanupEnv(grid, WorldConfig.preset("paper"), n_envs=1)
+    trash = dict(source=np.array([2, 4]), items=np.zeros((1, 2)) + 2, wind=np.zeros(2))
+    land = int(np.flatnonzero(~grid.mask_flat)[0])
+    for starts, why in (([1, 2, 3], "4 distinct cells"), ([9, 9, 10, 11], "4 distinct cells"),
+                        ([land, 10, 11, 12], "expected water cells")):
+        with pytest.raises(ValueError, match=why):
+            env.reset([1], initial=[InitialConditions(np.array(starts), **trash)])
+    with pytest.raises(ValueError, match="2 initial conditions for 1 episodes"):
+        env.reset([1], initial=[InitialConditions(np.array([9, 10, 11, 12]), **trash)] * 2)

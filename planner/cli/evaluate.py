@@ -39,6 +39,15 @@ def _eval_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=3, help="evaluation seed (3)")
     parser.add_argument("--batch", type=int, help="episodes stepped together (default: all)")
     parser.add_argument(
+        "--episodes-from", choices=("ours", "authors"), default="ours",
+        help="where the episodes' start cells and trash come from: 'ours' (each drawn from its "
+        "world seed, default) or 'authors' (those the authors' evaluation drew with --seed: "
+        "with --seed 3, the 100 worlds behind the paper's table; fluctuations stay ours)")
+    parser.add_argument(
+        "--authors-seed", type=int, metavar="N", help="with --episodes-from authors: draw "
+        "the authors' worlds with seed N instead of --seed, so --seed redraws only our "
+        "fluctuations and policy streams on the same worlds")
+    parser.add_argument(
         "--unbatched-timing",
         type=int,
         default=0,
@@ -85,6 +94,7 @@ def _check_eval_inputs(args: argparse.Namespace, grid: Any, config: Any) -> None
         raise CliError(f"--batch must be a positive number of episodes, got {args.batch}")
     if args.unbatched_timing < 0:
         raise CliError(f"--unbatched-timing must be >= 0, got {args.unbatched_timing}")
+    _check_episode_source(args)
     from planner.site_memory import map_memory_problem
 
     too_big = map_memory_problem(grid, config, n_envs=min(args.batch or args.episodes, args.episodes))
@@ -97,10 +107,22 @@ def _check_eval_inputs(args: argparse.Namespace, grid: Any, config: Any) -> None
         raise CliError(str(exc)) from None
 
 
+def _check_episode_source(args: argparse.Namespace) -> None:
+    if args.authors_seed is not None and args.episodes_from != "authors":
+        raise CliError("--authors-seed applies to the authors' episodes only: add "
+                       "--episodes-from authors, or drop --authors-seed")
+    if args.authors_seed is not None and args.authors_seed < 0:
+        raise CliError(f"--authors-seed must be a non-negative integer, got {args.authors_seed}")
+    if args.suite and args.episodes_from != "ours":
+        raise CliError("--suite runs our own episodes on every map (the authors drew theirs "
+                       "for the paper's maps only): drop --episodes-from")
+
+
 def _run_eval(args: argparse.Namespace) -> int:
     from policies.evaluation import evaluate, paper_rows
 
     if args.suite:
+        _check_episode_source(args)
         return _run_suite(args)
     if not args.map:
         raise CliError("give --map CSV|SITE.yaml (or --suite heldout)")
@@ -121,6 +143,8 @@ def _run_eval(args: argparse.Namespace) -> int:
                     batch=args.batch,
                     progress=bar,
                     unbatched_episodes=min(args.unbatched_timing, args.episodes),
+                    episodes_from=args.episodes_from,
+                    authors_seed=args.authors_seed,
                 )
             )
     reference = paper_rows(grid.name)
@@ -167,7 +191,9 @@ def _print_table(map_name: str, results: list[Any], reference: list[dict[str, An
 
     batch = results[0].batch
     table = Table(
-        title=f"{map_name}: final step, {results[0].episodes} episodes, seed {results[0].seed}",
+        title=f"{map_name}: final step, {results[0].episodes} episodes, seed {results[0].seed}"
+        + (f", the authors' episodes of seed {results[0].authors_seed}"
+           if results[0].episodes_from == "authors" else ""),
         caption=(
             "CI = 1.96*std/sqrt(n). MSE (paper) = mean over columns of the row-RMSE of "
             "G(Y)-G(Y_hat), as the paper's code computed it; MSE plain = mean squared error of "
@@ -224,6 +250,8 @@ def _write_results(
         "map_name": map_name,
         "episodes": args.episodes,
         "seed": args.seed,
+        "episodes_from": args.episodes_from,
+        "authors_seed": results[0].authors_seed,
         "policies": [r.policy for r in results],
         "rows": [r.row() for r in results],
         "paper_rows": reference,
