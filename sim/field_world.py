@@ -196,7 +196,9 @@ class FieldWorld:
     def reset(self, seed: int | np.random.Generator) -> None:
         """New trash (docs/world.md rules) from a generator seeded here; time goes back to 0.
 
-        An int seed gives the same trash as the grid simulator's episode of that seed.
+        An int seed gives the trash of ``TrashField.reset`` with ``episode_rng(seed)``. It is
+        not the grid simulator's episode of that seed: ``CleanupEnv.reset`` draws the start
+        cells from the stream first (a field mission launches from the site's own cells).
         """
         rng = seed if isinstance(seed, np.random.Generator) else episode_rng(seed)
         self._trash.reset(np.array([0]), [rng])

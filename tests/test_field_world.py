@@ -187,3 +187,14 @@ def test_bad_arguments(site):
         CameraModel(false_negative_rate=1.5)
     with pytest.raises(ValueError):
         FieldWorld(site.grid, site.geo, 0.0)
+
+
+def test_an_int_seed_is_the_trash_field_s_draw_not_the_grid_episode_s(site):
+    """The limit of the docstring's promise (the promise: the test above): the grid episode
+    of the same seed draws its start cells first, so it holds other trash."""
+    from sim import CleanupEnv
+
+    w = world(site, seed=3)
+    env = CleanupEnv(site.grid, WorldConfig(episode_length=site.mission_steps), 1, with_rewards=False)
+    env.reset([3])
+    assert env.trash.total[0] != w.total or not np.array_equal(env.trash.pos[0, : w.total], w.item_cells())
