@@ -3,6 +3,8 @@
 Each episode owns a random generator made from its seed; everything random in the world
 (start cells, K, source, items, wind, every step's fluctuation) is drawn from it at reset,
 so the same seed gives the same episode whatever any policy does with its own randomness.
+``reset(..., initial=...)`` takes the start cells and trash from outside instead (the
+authors' episodes, :mod:`sim.initial_conditions`); the fluctuations are still the seed's.
 
 Step order (docs/world.md): move (conflicts resolved, invalid moves stay) -> cleaners collect in
 their cells -> trash drifts and is kept on water -> model and coverage from the new

@@ -2,7 +2,8 @@
 
 Items are continuous (row, col) points; an item belongs to cell (rint(row), rint(col)).
 Every random number an episode's trash needs is drawn at reset from that episode's own
-generator, so a policy can never change the world by drawing random numbers itself.
+generator (its start, unless given: the authors' episodes of :mod:`sim.initial_conditions`),
+so a policy can never change the world by drawing random numbers itself.
 """
 
 from __future__ import annotations
