@@ -44,8 +44,11 @@ def authors_initial_conditions(
 
     Each quantity has its own generator ``default_rng(seed)``, drawn in the order of the
     authors' reset (wind, source, K, items, then the start cells), and the generators carry
-    on from one episode to the next. Start cells are a random choice, without replacement, of
-    the grid's deployment cells in row-major order (all water cells when it has none).
+    on from one episode to the next. Their environment draws one world when it is built,
+    before the first reset, and never runs it: so their episode 0 is each generator's second
+    draw, and that first world is drawn here and dropped. Start cells are a random choice,
+    without replacement, of the grid's deployment cells in row-major order (all water cells
+    when it has none).
 
     Args:
         grid: the map.
@@ -62,7 +65,7 @@ def authors_initial_conditions(
     pool = pool[np.lexsort((pool[:, 1], pool[:, 0]))]
     cov = [[config.source_variance, 0.0], [0.0, config.source_variance]]
     out = []
-    for _ in range(episodes):
+    for _ in range(episodes + 1):
         wind = np.array([wind_rng.uniform(*config.wind_row), wind_rng.uniform(*config.wind_col)])
         source = water[source_rng.choice(np.arange(len(water)), 1, replace=False)[0]]
         k = int(count_rng.normal(config.trash_mean, config.trash_std, size=1).round()[0])
@@ -70,4 +73,4 @@ def authors_initial_conditions(
         items = items_rng.multivariate_normal(mean=source, cov=cov, size=k)
         starts = pool[start_rng.choice(len(pool), n_agents, replace=False)]
         out.append(InitialConditions(grid.flat_of(starts), source.copy(), items, wind))
-    return out
+    return out[1:]

@@ -196,8 +196,9 @@ def test_the_authors_episodes_are_the_same_at_any_batch_and_for_every_policy() -
 
 def test_the_authors_episodes_draw_each_quantity_from_its_own_stream() -> None:
     """The authors' layout: one ``default_rng(seed)`` per quantity, carried on from episode to
-    episode; so a longer evaluation starts with the same worlds, and episode 0's wind is the
-    first two draws of its own generator whatever K is."""
+    episode; so a longer evaluation starts with the same worlds. Their environment draws one
+    world when it is built and never runs it, so episode 0's wind is the second pair of draws
+    of its own generator and its start cells the second choice, whatever K is."""
     grid = harbour()
     ten = authors_initial_conditions(grid, SHORT, 4, seed=3, episodes=10)
     five = authors_initial_conditions(grid, SHORT, 4, seed=3, episodes=5)
@@ -205,9 +206,13 @@ def test_the_authors_episodes_draw_each_quantity_from_its_own_stream() -> None:
         np.testing.assert_array_equal(a.items, b.items)
         np.testing.assert_array_equal(a.starts, b.starts)
     wind = np.random.default_rng(seed=3)
+    built = [wind.uniform(0.01, 0.10), wind.uniform(-0.10, 0.10)]
     np.testing.assert_array_equal(ten[0].wind, [wind.uniform(0.01, 0.10), wind.uniform(-0.10, 0.10)])
+    assert not np.array_equal(ten[0].wind, built)
     deploy = grid.flat_of(np.array(sorted(map(tuple, grid.deploy_cells))))
-    np.testing.assert_array_equal(ten[0].starts, deploy[np.random.default_rng(seed=3).choice(4, 4, replace=False)])
+    starts = np.random.default_rng(seed=3)
+    starts.choice(4, 4, replace=False)
+    np.testing.assert_array_equal(ten[0].starts, deploy[starts.choice(4, 4, replace=False)])
     assert len({len(ic.items) for ic in ten}) > 1 and len({tuple(ic.source) for ic in ten}) > 1
     for ic in ten:
         assert grid.mask[tuple(ic.source)] and len(set(ic.starts.tolist())) == 4
