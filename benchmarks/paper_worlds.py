@@ -27,7 +27,7 @@ from policies.evaluation import evaluate, paper_rows
 from sim import WorldConfig, load_grid
 
 PAPER_MAPS = ("acoruna_port.csv", "comb_port.csv")
-PAPER_NAMES = {"greedy": "Greedy", "pso": "PSO", "lawn_mower": "Lawn mower", "random_walker": "Random walker"}
+PAPER_NAMES = {"greedy": "Greedy", "greedy_authors_code": "Greedy", "pso": "PSO", "lawn_mower": "Lawn mower", "random_walker": "Random walker"}
 
 
 def draw_ptcs(grid_path: Path, policy: str, config: WorldConfig, seeds: range,

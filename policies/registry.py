@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .base import Policy, RandomValidPolicy
-from .greedy import GreedyPolicy
+from .greedy import AuthorsCodeGreedyPolicy, GreedyPolicy
 from .lawn_mower import LawnMowerPolicy
 from .pso import PSOPolicy
 from .random_walker import RandomWalkerPolicy
@@ -19,6 +19,7 @@ from .random_walker import RandomWalkerPolicy
 POLICIES: dict[str, Callable[..., Policy]] = {
     "random": RandomValidPolicy,
     GreedyPolicy.name: GreedyPolicy,
+    AuthorsCodeGreedyPolicy.name: AuthorsCodeGreedyPolicy,
     PSOPolicy.name: PSOPolicy,
     LawnMowerPolicy.name: LawnMowerPolicy,
     RandomWalkerPolicy.name: RandomWalkerPolicy,

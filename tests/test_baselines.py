@@ -127,6 +127,21 @@ def test_greedy_two_cleaners_never_pick_the_same_cell() -> None:
     np.testing.assert_array_equal(targets[:, 0], state.grid.flat_of(np.array((1, 2))))
 
 
+def test_greedy_scores_distance_from_each_move_and_the_authors_code_from_the_agent() -> None:
+    """Known trash 5 cells to the scout's west and 4 + 4 to its south-east: the west one is
+    the nearer to the scout (5 < 5.66), but the south-east move ends nearer trash (2.83 < 3).
+    ``-d(p)`` takes that move; the authors' code heads for the trash nearest the scout."""
+    state = make_state(np.ones((12, 14)), [(3, 6)], 1, 0, n_envs=10)
+    cover(state, np.ones((12, 14), bool))  # nothing left to explore: only the distance counts
+    put_trash(state, (3, 1))
+    put_trash(state, (7, 10))
+    np.testing.assert_array_equal(GreedyPolicy(seed=0).act(state)[:, 0], 1)  # +row, +col
+    authors = make_policy("greedy_authors_code", seed=0)
+    np.testing.assert_array_equal(authors.act(state)[:, 0], 6)  # -col
+    with pytest.raises(ValueError, match="trash_target must be one of"):
+        GreedyPolicy(trash_target="nearest")
+
+
 # -- PSO -------------------------------------------------------------------------------------
 def test_pso_moves_toward_known_trash_after_step_75() -> None:
     state = make_state(np.ones((11, 21)), [(5, 2), (8, 2)], 1, 1, n_envs=20, step=100)

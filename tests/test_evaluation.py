@@ -258,6 +258,24 @@ def test_greedy_matches_the_paper_with_the_authors_reset_rule(
         assert row["ptc"] > spec.row()["ptc"] + 2.0
 
 
+@pytest.mark.parametrize(
+    ("map_name", "paper_ptc"), [("acoruna_port.csv", 93.56), ("comb_port.csv", 72.11)]
+)
+def test_the_authors_code_reproduces_the_paper_s_greedy_row_within_a_point(
+    map_name: str, paper_ptc: float
+) -> None:
+    """The authors' code as far as it can be copied without its shared random stream: their
+    reset rule and scout hops (preset authors_code), their Greedy's distance term
+    (greedy_authors_code) and their 100 worlds of seed 3. One draw of our fluctuations and
+    ties lands within a point of the table; so does the mean of 32 draws
+    (benchmarks/paper_worlds.py: A 94.28, B 72.33)."""
+    from .conftest import anchor_grid
+
+    row = evaluate(anchor_grid(map_name), "greedy_authors_code", episodes=100, seed=3,
+                   config=WorldConfig.preset("authors_code"), episodes_from="authors").row()
+    assert abs(row["ptc"] - paper_ptc) < 1.0, row
+
+
 def test_the_suite_pairs_each_map_s_episodes_with_the_baseline_s() -> None:
     from policies.suite import SuiteMap, format_suite, group_summary, run_suite
     from sim.harbour import HarbourSpec, generate_harbour

@@ -24,7 +24,7 @@ from tests.conftest import ANCHOR_DIR
 
 GOLDEN = Path(__file__).parent / "golden" / "baselines.json"
 TINY = Path(__file__).parent / "golden" / "tiny_port.csv"
-BASELINES = ("greedy", "pso", "lawn_mower", "random_walker", "random")
+BASELINES = ("greedy", "greedy_authors_code", "pso", "lawn_mower", "random_walker", "random")
 # map: (file, episodes, episode length); the tiny map's episodes are short, or every policy
 # would clean it all and PTC would pin nothing
 MAPS = {"tiny_port": (TINY, 6, 20), "acoruna_port": (ANCHOR_DIR / "acoruna_port.csv", 3, 150),

@@ -207,7 +207,7 @@ BROKEN = {
     ),
     "unknown_policy": (
         replace_once("  scout: greedy", "  scout: greedyy"),
-        "policy.scout", "scout: greedyy", "expected a policy name (one of: greedy, lawn_mower",
+        "policy.scout", "scout: greedyy", "expected a policy name (one of: greedy, greedy_authors_code, lawn_mower",
     ),
     "unknown_shipped_checkpoint": (
         replace_once("  scout: greedy", "  scout: dddql:no-such-run"),
