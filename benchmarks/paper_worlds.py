@@ -24,16 +24,17 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from policies.evaluation import evaluate, paper_rows
-from sim import WorldConfig, load_grid
+from sim import Grid, WorldConfig, load_grid
 
 PAPER_MAPS = ("acoruna_port.csv", "comb_port.csv")
-PAPER_NAMES = {"greedy": "Greedy", "greedy_authors_code": "Greedy", "pso": "PSO", "lawn_mower": "Lawn mower", "random_walker": "Random walker"}
+# registered policy -> its row in the paper's table
+PAPER_NAMES = {"greedy": "Greedy", "greedy_authors_code": "Greedy", "pso": "PSO",
+               "lawn_mower": "Lawn mower", "random_walker": "Random walker"}
 
 
-def draw_ptcs(grid_path: Path, policy: str, config: WorldConfig, seeds: range,
+def draw_ptcs(grid: Grid, policy: str, config: WorldConfig, seeds: range,
               authors_seed: int) -> list[float]:
     """Final PTC of each draw (evaluation seed ``s`` in ``seeds``) on the authors' worlds."""
-    grid = load_grid(grid_path)
     return [
         float(evaluate(grid, policy, episodes=100, seed=s, config=config, episodes_from="authors",
                        authors_seed=authors_seed).row()["ptc"])
@@ -65,6 +66,8 @@ def main() -> None:
     parser.add_argument("--authors-seed", type=int, default=3, help="the authors' SEED (their table: 3)")
     parser.add_argument("--maps", type=Path, default=ROOT.parent / "shared" / "anchor_maps")
     args = parser.parse_args()
+    if args.draws < 1:
+        sys.exit(f"paper_worlds: --draws must be at least 1, got {args.draws}")
     missing = [name for name in PAPER_MAPS if not (args.maps / name).is_file()]
     if missing:
         sys.exit(f"paper_worlds: {', '.join(missing)} not found in {args.maps}; pass --maps DIR")
@@ -73,10 +76,10 @@ def main() -> None:
     print(f"{args.policy}, preset {args.preset}, the authors' worlds of seed {args.authors_seed}, "
           f"draws with seeds {seeds.start}..{seeds.stop - 1}")
     for name in PAPER_MAPS:
-        grid_path = args.maps / name
-        ptcs = draw_ptcs(grid_path, args.policy, config, seeds, args.authors_seed)
-        print(f"{load_grid(grid_path).name}: " + " ".join(f"{p:.2f}" for p in ptcs))
-        print(f"  {summary(ptcs, paper_ptc(load_grid(grid_path).name, args.policy))}")
+        grid = load_grid(args.maps / name)
+        ptcs = draw_ptcs(grid, args.policy, config, seeds, args.authors_seed)
+        print(f"{grid.name}: " + " ".join(f"{p:.2f}" for p in ptcs))
+        print(f"  {summary(ptcs, paper_ptc(grid.name, args.policy))}")
 
 
 if __name__ == "__main__":

@@ -23,7 +23,6 @@ import numpy as np
 
 from sim import FleetState
 from sim.moves import pick_best
-from sim.nearest import nearest_flagged
 
 from .base import Policy
 
@@ -99,11 +98,9 @@ class GreedyPolicy(Policy):
         if self.trash_target == "move":
             distance = state.belief.known_trash_distance(query.reshape(n_envs, -1))
             return distance.reshape(n_envs, n_agents, n_moves)
-        width = state.grid.shape[1]
-        _, target = nearest_flagged(state.belief.model[:, :-1] > 0, state.positions, width)
-        (tr, tc), (qr, qc) = np.divmod(target, width), np.divmod(query, width)
-        distance = np.hypot(qr - tr[..., None], qc - tc[..., None])
-        return np.where(target[..., None] >= 0, distance, 0.0)
+        target = state.belief.nearest_known_trash(state.positions)  # (E, N)
+        offset = state.grid.cell_of(query) - state.grid.cell_of(target)[:, :, None]
+        return np.where(target[..., None] >= 0, np.hypot(offset[..., 0], offset[..., 1]), 0.0)
 
 
 class AuthorsCodeGreedyPolicy(GreedyPolicy):

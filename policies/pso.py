@@ -120,13 +120,12 @@ class PSOPolicy(Policy):
     def _update_velocity(self, state: FleetState, rng: RandomSource) -> np.ndarray:
         grid, belief, positions = state.grid, state.belief, state.positions
         n_envs, n_agents = positions.shape
-        width = grid.shape[1]
         coeffs = self.coefficients(state)
         model = belief.model[:, :-1]
 
         assert self.best_cell is not None  # act resets first
         argmax = np.broadcast_to(model.argmax(axis=1)[:, None], positions.shape)
-        _, nearest_trash = nearest_flagged(model > 0, positions, width)
+        nearest_trash = belief.nearest_known_trash(positions)
         nearest_uncovered = self._nearest_uncovered(state, coeffs[..., 2] > 0)
         targets = np.stack([self.best_cell, argmax, nearest_uncovered, nearest_trash], axis=2)
 

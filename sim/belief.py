@@ -16,7 +16,7 @@ import numpy as np
 
 from .config import Fleet
 from .grid import Grid
-from .nearest import flagged_distance
+from .nearest import flagged_distance, nearest_flagged
 from .water_paths import flagged_path_distance, water_flagged_path_distance
 
 
@@ -86,6 +86,11 @@ class SharedBelief:
         """d(p): (E, Q) distance from flat cells to the nearest cell with Y_hat > 0 (0 while
         nothing is known)."""
         return flagged_distance(self.model[:, :-1] > 0, cells, self.grid.shape[1])
+
+    def nearest_known_trash(self, cells: np.ndarray) -> np.ndarray:
+        """(E, Q) the flat cell with Y_hat > 0 nearest each flat cell (land-blind; the first
+        in row-major order among equals), -1 while nothing is known."""
+        return nearest_flagged(self.model[:, :-1] > 0, cells, self.grid.shape[1])[1]
 
     def known_trash_path_distance(self, cells: np.ndarray) -> np.ndarray:
         """(E, Q) sailing distance from flat water cells to the nearest known trash (0 while
